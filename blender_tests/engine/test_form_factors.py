@@ -130,3 +130,58 @@ def test_energy_balance_closed_box(rho):
     assert phi_e == pytest.approx(np.pi * 5.0 * 0.16 * 2)
     assert phi_b == pytest.approx(phi_e / (1 - rho), rel=0.02)
     assert sol.info.converged and sol.info.residual < 1e-5
+
+
+# ---- the transport's products and solves (solver.py) ----
+
+
+def _random_transport_matrix(n=6000, per_row=60, seed=3):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    rows = np.repeat(np.arange(n), per_row)
+    cols = rng.integers(0, n, n * per_row)
+    vals = rng.random(n * per_row)
+    F = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+    F = sp.diags(0.9 / np.asarray(F.sum(axis=1)).ravel()) @ F  # rows sum to 0.9, as a leaky enclosure
+    return F.tocsr()
+
+
+@pytest.mark.parametrize("threads", [2, 3, 5])
+def test_threaded_products_are_bit_identical_to_one_product(threads):
+    from radioptimization_addon.engine.solver import PARALLEL_MIN_NNZ, RowBlocks
+
+    F = _random_transport_matrix()
+    assert F.nnz >= PARALLEL_MIN_NNZ  # large enough to be split
+    blocks = RowBlocks(F, threads)
+    assert len(blocks.blocks) == threads
+    assert sum(b.nnz for b in blocks.blocks) == F.nnz
+    rng = np.random.default_rng(0)
+    x, X = rng.random(F.shape[0]), rng.random((F.shape[0], 3))
+    np.testing.assert_array_equal(blocks @ x, F @ x)
+    np.testing.assert_array_equal(blocks @ X, F @ X)
+
+
+def test_solves_meet_their_tolerance_and_do_not_depend_on_threads():
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix()
+    rng = np.random.default_rng(1)
+    rho = rng.uniform(0.2, 0.9, (F.shape[0], 3))
+    rhs = rng.random((F.shape[0], 3))
+    rhs[:, 2] = 0.0  # a dark channel: skipped, exactly zero
+    out = {}
+    for threads in (1, 2):
+        tr = Transport(F, tolerance=1e-8, threads=threads)
+        x, info = tr.solve(rho, rhs)
+        lam, info_t = tr.solve_adjoint(rho, rhs)
+        out[threads] = (x, lam)
+        for c in range(2):
+            residual = rhs[:, c] - (x[:, c] - rho[:, c] * (F @ x[:, c]))
+            assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm(rhs[:, c])
+            residual_t = rhs[:, c] - (lam[:, c] - F.T @ (rho[:, c] * lam[:, c]))
+            assert np.linalg.norm(residual_t) <= 1e-8 * np.linalg.norm(rhs[:, c])
+        assert np.all(x[:, 2] == 0) and np.all(lam[:, 2] == 0)
+        assert info.converged and info_t.converged and 0 < info.residual <= 1e-8
+    np.testing.assert_array_equal(out[1][0], out[2][0])
+    np.testing.assert_array_equal(out[1][1], out[2][1])

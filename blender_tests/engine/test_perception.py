@@ -69,6 +69,22 @@ def test_floor_keeps_dark_elements_finite(model):
     np.testing.assert_allclose(field.log_luminance, np.log10(LUMINOUS_EXITANCE_FLOOR / 1e4))
 
 
+def test_solver_undershoot_below_zero_counts_as_dark(model, rng):
+    """A dark element's radiosity can come out of GMRES a hair below 0 (within the solve's tolerance):
+    brightness must stay finite, equal to an exactly dark element's, with no derivative there."""
+    p = Perception(model)
+    b = random_radiosity(model, rng)
+    dark = np.arange(model.elements.count) % 7 == 0
+    b[dark] = 0.0
+    reference = p.evaluate(b)
+    b[dark] = -1e-5  # 683 · 1e-5 lm/m² below zero: more than the floor, so log10 would be NaN unclamped
+    field = p.evaluate(b)
+    np.testing.assert_array_equal(field.brightness, reference.brightness)
+    assert field.adaptation == reference.adaptation
+    grad = p.vjp(field, np.ones(model.elements.count))
+    assert np.all(grad[dark] == 0.0) and np.all(grad[~dark] != 0.0)
+
+
 def test_adaptation_is_area_weighted_and_ignores_excluded(model, rng):
     p = Perception(model)
     el = model.elements

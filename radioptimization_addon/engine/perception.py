@@ -63,7 +63,8 @@ class BrightnessField:
 
     brightness: np.ndarray  # P (N,) brils (also computed for excluded elements, with the same α)
     log_luminance: np.ndarray  # ℓ (N,) log10 lamberts
-    exitance: np.ndarray  # M + M_floor (N,) lm/m²
+    exitance: np.ndarray  # max(M, 0) + M_floor (N,) lm/m²
+    lit: np.ndarray  # (N,) bool: M >= 0 (elsewhere M is clamped to 0 and has no derivative)
     adaptation: float  # α
     aa: float
     bb: float
@@ -102,12 +103,16 @@ class Perception:
 
     def adaptation_level(self, element_radiosity: np.ndarray) -> float:
         """α = area-weighted mean log10 luminance (lamberts) over the considered elements."""
-        m = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS) + self.exitance_floor
+        m = np.maximum(LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS), 0.0) + self.exitance_floor
         return float(self.adaptation_weights @ np.log10(m * LAMBERT_PER_LM_M2))
 
     def evaluate(self, element_radiosity: np.ndarray) -> BrightnessField:
-        """Brightness of every element from its radiosity B (N, 3) W/m²."""
-        m = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS) + self.exitance_floor
+        """Brightness of every element from its radiosity B (N, 3) W/m². Luminous exitance is clamped
+        at 0: a dark element's radiosity can come out of the solver a hair below 0 (an error within the
+        solve's tolerance), which the logarithm must not see."""
+        lum = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS)
+        lit = lum >= 0
+        m = np.where(lit, lum, 0.0) + self.exitance_floor
         ell = np.log10(m * LAMBERT_PER_LM_M2)
         if self.adaptation_mode == "fixed" and self.fixed_adaptation is not None:
             alpha = float(self.fixed_adaptation)
@@ -117,7 +122,9 @@ class Perception:
                 self.fixed_adaptation = alpha  # frozen at the first state evaluated
         aa, bb = adaptation_coefficients(alpha + WHITE_OFFSET)
         p = 10.0 ** (aa * ell + bb)
-        return BrightnessField(brightness=p, log_luminance=ell, exitance=m, adaptation=alpha, aa=aa, bb=bb)
+        return BrightnessField(
+            brightness=p, log_luminance=ell, exitance=m, lit=lit, adaptation=alpha, aa=aa, bb=bb
+        )
 
     def vjp(self, field: BrightnessField, d_brightness: np.ndarray) -> np.ndarray:
         """∂f/∂B (N, 3) for a scalar f with ∂f/∂P = ``d_brightness`` (N,)."""
@@ -127,5 +134,5 @@ class Perception:
             u = field.adaptation + WHITE_OFFSET
             d_alpha = float(r @ (0.4 * field.log_luminance - 0.8 * u - 2.584))
             d_ell = d_ell + d_alpha * self.adaptation_weights
-        d_m = d_ell / (field.exitance * LN10)
+        d_m = np.where(field.lit, d_ell / (field.exitance * LN10), 0.0)
         return (d_m * LUMINOUS_EFFICACY)[:, None] * Y_WEIGHTS[None, :]

@@ -144,7 +144,7 @@ class RadiosityModel:
         F = F_full[self.active][:, self.active]
         self.form_factor_nnz = int(F.nnz)
         self.form_factor_rowsum = np.asarray(F_full.sum(axis=1)).ravel()  # escape = 1 − rowsum
-        self.transport = Transport(F, s.tolerance, s.max_iterations)
+        self.transport = Transport(F, s.tolerance, s.max_iterations, threads=s.threads)
         # Which side of each element is the one people see (written back, used for stats): the one with
         # more potential light; front on ties. -1 where neither side is active.
         potential = np.zeros(2 * n)

@@ -605,6 +605,8 @@ class InfluenceFactors:
             worst = max(worst, info.residual)
             ok &= info.converged
         self._radiosity = self._emission + self._reflected
+        # The four fields of a Solution side by side, so that one product combines them all.
+        self._stacked = np.stack([self._radiosity, self._reflected, self._irradiance, self._direct], axis=1)
         self.info = SolveInfo(iterations, worst, bool(ok))
         self._has_fixed = bool(fixed)
 
@@ -618,8 +620,8 @@ class InfluenceFactors:
         return np.append(w, 1.0) if self._has_fixed else w
 
     def _combine(self, arr: np.ndarray, strengths) -> np.ndarray:
-        n_col, na, _ = arr.shape
-        return (self._weights(strengths) @ arr.reshape(n_col, na * 3)).reshape(na, 3)
+        """Σ_c w_c arr[c] for arr (n_col, ...)."""
+        return (self._weights(strengths) @ arr.reshape(len(arr), -1)).reshape(arr.shape[1:])
 
     def radiosity(self, strengths) -> np.ndarray:
         """B (na, 3) of the active sides for source strengths (K,)."""
@@ -636,11 +638,12 @@ class InfluenceFactors:
         return self._combine(self._direct, strengths)
 
     def solution(self, strengths) -> Solution:
+        radiosity, reflected, irradiance, direct = self._combine(self._stacked, strengths)
         return Solution(
-            radiosity=self.radiosity(strengths),
-            reflected=self.reflected(strengths),
-            irradiance=self.irradiance(strengths),
-            direct=self.direct(strengths),
+            radiosity=radiosity,
+            reflected=reflected,
+            irradiance=irradiance,
+            direct=direct,
             info=SolveInfo(0, self.info.residual, self.info.converged),
         )
 
