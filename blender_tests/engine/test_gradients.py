@@ -245,6 +245,10 @@ def test_power_only_gradient_through_influence_factors(model):
         g = p.gradient(ev, 1.0, np.array([2.0]))
         assert_gradient(g, central_differences(p, x, lambda e, p=p: p.scalar(e, 1.0, np.array([2.0]))))
     assert fast.evaluate(x).objective == pytest.approx(slow.evaluate(x).objective, rel=1e-9)
+    # the power-only evaluation's side-level solution (combined only when read) is the solve's
+    for name in ("radiosity", "irradiance", "reflected", "direct"):
+        np.testing.assert_allclose(getattr(fast.evaluate(x).solution, name), getattr(slow.evaluate(x).solution, name),
+                                   rtol=1e-9, atol=1e-12)
 
 
 # ---- the variable mapping ----

@@ -144,6 +144,22 @@ class _Stop(Exception):
     pass
 
 
+class _InfluenceSolution:
+    """The Solution of a power-only evaluation, combined from the influence factors when first read (an
+    optimizer's evaluations use the elements' fields only)."""
+
+    def __init__(self, influence: InfluenceFactors, strengths: np.ndarray):
+        self._influence, self._strengths = influence, np.array(strengths, dtype=np.float64)
+        self._solution: Solution | None = None
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if self._solution is None:
+            self._solution = self._influence.solution(self._strengths)
+        return getattr(self._solution, name)
+
+
 def _projected_gradient(z, g) -> float:
     """max |projected gradient| on the box [0, 1]ⁿ."""
     z, g = np.asarray(z), np.asarray(g)
@@ -236,8 +252,10 @@ class Problem:
             return hit
         state = self.variables.state(x)
         t0 = time.perf_counter()
+        fields = None
         if self.influence is not None:
-            solution = self.influence.solution(state.strengths)
+            solution = _InfluenceSolution(self.influence, state.strengths)
+            fields = self.influence.element_fields(state.strengths)
         else:
             solution = self.model.solve(
                 state.strengths, state.reflectance, state.units, x0=self._warm_forward,
@@ -245,16 +263,18 @@ class Problem:
             )
             self._warm_forward = solution.reflected
         self.solve_seconds += time.perf_counter() - t0
-        ev = self._measure(x, state, solution)
+        ev = self._measure(x, state, solution, fields)
         self.evaluations += 1
         self._cache[key] = ev
         if len(self._cache) > CACHE_SIZE:
             self._cache.popitem(last=False)
         return ev
 
-    def _measure(self, x, state: LightingState, solution: Solution) -> Evaluation:
-        b = self.model.element_values(solution.radiosity)
-        h = self.model.element_values(solution.irradiance)
+    def _measure(self, x, state: LightingState, solution: Solution, fields=None) -> Evaluation:
+        """``fields``: the elements' (B, irradiance) when known (influence factors), else from the solution."""
+        if fields is None:
+            fields = self.model.element_values(solution.radiosity), self.model.element_values(solution.irradiance)
+        b, h = fields
         m = Measures(b, h, self.perception.evaluate(b), state.strengths, state.flux_per_strength)
         terms = self.library.values(m)
         smooth = np.array([g.smooth(m) for g in self.goals])
@@ -325,18 +345,18 @@ class Problem:
         d_b = cot.radiosity
         if np.any(cot.brightness):
             d_b = d_b + self.perception.vjp(ev.measures.field, cot.brightness)
+        if self.influence is not None:
+            ds = self.influence.strength_gradient(d_b, cot.irradiance) + cot.strength
+            grad = np.zeros(self.variables.size)
+            for i, src in self.variables.power_variables:
+                grad[i] = ds[src]
+            return grad
         na = model.n_active
         g_b = np.zeros((na, 3))
         g_i = np.zeros((na, 3))
         ok = model.primary >= 0
         g_b[model.primary[ok]] = d_b[ok]
         g_i[model.primary[ok]] = cot.irradiance[ok]
-        if self.influence is not None:
-            ds = self.influence.strength_gradient(g_b, g_i) + cot.strength
-            grad = np.zeros(self.variables.size)
-            for i, src in self.variables.power_variables:
-                grad[i] = ds[src]
-            return grad
         t0 = time.perf_counter()
         tr = model.transport
         rho = model.side_values(ev.state.reflectance)
@@ -391,10 +411,10 @@ class Problem:
             x = v.from_unit(z)
             state = v.state(x)
             if self.influence is not None:
-                sol = self.influence.solution(state.strengths)
+                sol = _InfluenceSolution(self.influence, state.strengths)
+                perturbed = self._measure(x, state, sol, self.influence.element_fields(state.strengths))
             else:
-                sol = self._delta_solution(ev, state)
-            perturbed = self._measure(x, state, sol)
+                perturbed = self._measure(x, state, self._delta_solution(ev, state))
             dz[j] = (self.scalar(perturbed, objective_coef, goal_coefs, element_coefs) - f0) / step
         self.solve_seconds += time.perf_counter() - t0
         return dz / v.unit_scale(z0)

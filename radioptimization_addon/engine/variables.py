@@ -605,8 +605,13 @@ class InfluenceFactors:
             worst = max(worst, info.residual)
             ok &= info.converged
         self._radiosity = self._emission + self._reflected
-        # The four fields of a Solution side by side, so that one product combines them all.
-        self._stacked = np.stack([self._radiosity, self._reflected, self._irradiance, self._direct], axis=1)
+        # What an optimizer's evaluations need, per element (the visible side): B and irradiance side by
+        # side, so that one product of N·6 values per source gives both (a Solution over all sides is
+        # built only when asked for).
+        self._element = np.stack(
+            [np.stack([model.element_values(r), model.element_values(h)]) for r, h in zip(
+                self._radiosity, self._irradiance, strict=True)]
+        )  # (n_col, 2, N, 3)
         self.info = SolveInfo(iterations, worst, bool(ok))
         self._has_fixed = bool(fixed)
 
@@ -638,29 +643,28 @@ class InfluenceFactors:
         return self._combine(self._direct, strengths)
 
     def solution(self, strengths) -> Solution:
-        radiosity, reflected, irradiance, direct = self._combine(self._stacked, strengths)
         return Solution(
-            radiosity=radiosity,
-            reflected=reflected,
-            irradiance=irradiance,
-            direct=direct,
+            radiosity=self.radiosity(strengths),
+            reflected=self.reflected(strengths),
+            irradiance=self.irradiance(strengths),
+            direct=self.direct(strengths),
             info=SolveInfo(0, self.info.residual, self.info.converged),
         )
 
+    def element_fields(self, strengths) -> tuple[np.ndarray, np.ndarray]:
+        """B and incident irradiance (N, 3) of each element's visible side."""
+        b, h = self._combine(self._element, strengths)
+        return b, h
+
     def element_radiosity(self, strengths) -> np.ndarray:
         """B (N, 3) of each element's visible side."""
-        return self.model.element_values(self.radiosity(strengths))
-
-    def element_irradiance(self, strengths) -> np.ndarray:
-        return self.model.element_values(self.irradiance(strengths))
+        return self.element_fields(strengths)[0]
 
     def strength_gradient(self, d_radiosity: np.ndarray, d_irradiance: np.ndarray) -> np.ndarray:
-        """∂f/∂s (K,) for a scalar f with ∂f/∂B and ∂f/∂irradiance (na, 3) given (zero for the lumped
-        fixed sources)."""
+        """∂f/∂s (K,) for a scalar f with ∂f/∂B and ∂f/∂irradiance of the elements (N, 3) given (zero for
+        the lumped fixed sources)."""
         g = np.zeros(len(self.model.sources))
         n = len(self.sources)
-        flat = self._radiosity.shape[1] * 3
-        g[self.sources] = self._radiosity[:n].reshape(n, flat) @ d_radiosity.reshape(flat) + self._irradiance[
-            :n
-        ].reshape(n, flat) @ d_irradiance.reshape(flat)
+        d = np.stack([d_radiosity, d_irradiance]).reshape(-1)
+        g[self.sources] = self._element[:n].reshape(n, -1) @ d
         return g
