@@ -145,7 +145,7 @@ def conference_room():
         "constraints": [{"objects": ["Table"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 150},
                         {"objects": ["North Wall", "South Wall", "West Wall", "East Wall"], "quantity": "illuminance",
                          "stat": "max", "op": "<=", "value": 600}],
-        "optimizer": {"method": "lbfgsb", "max_iterations": 150},
+        "optimizer": {"method": "lbfgsb", "max_iterations": 500},
     }
 
 

@@ -80,6 +80,7 @@ PAPER_PENALTY_WEIGHT = 1000.0
 PAPER_BARRIER_WEIGHT = 1e-16
 PAPER_CLAMP = 1e-4
 CACHE_SIZE = 16
+NEAR_DUPLICATE = 1e-10  # designs this close (max normalized distance) share one evaluation (Problem.evaluate)
 # Solves inside the early (inexact) penalty rounds may use a looser residual: factor × the model's. Measured
 # at 10: 11% fewer evaluations on scripts/bench_optimize.py, but the conference-room clarity study then ends
 # in a worse local optimum at its iteration limit (one spot, dark walls) instead of converging; so 1 (off).
@@ -247,6 +248,15 @@ class Problem:
         x = np.asarray(x, dtype=np.float64)
         key = x.tobytes()
         hit = self._cache.get(key)
+        if hit is None and NEAR_DUPLICATE > 0 and self._cache:
+            # A line search that has shrunk its step below the solver's resolution asks for points 1e-13
+            # apart; re-solving each from another warm start returns noise of the tolerance's size
+            # (measured: up to 40 solves per search). Such a point gets its neighbour's evaluation.
+            z = self.variables.to_unit(x)
+            for k, ev in reversed(self._cache.items()):
+                if np.max(np.abs(self.variables.to_unit(ev.x) - z)) <= NEAR_DUPLICATE:
+                    key, hit = k, ev
+                    break
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
