@@ -209,6 +209,24 @@ def test_paper_finite_difference_gradient_agrees(model):
     assert_gradient(fd, adjoint, rtol=2e-3)  # forward differences, step 1e-6 of the range
 
 
+def test_designs_closer_than_the_solver_resolves_share_one_evaluation(model):
+    """A line search shrunk to steps of 1e-13 gets the neighbour's evaluation, not a re-solve whose answer
+    differs by the solver's tolerance; a step the FD gradient would take (1e-6) is solved."""
+    from radioptimization_addon.engine.optimize import NEAR_DUPLICATE
+
+    problem = build_problem(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
+    v = problem.variables
+    x = interior_point(problem, seed=5)
+    ev = problem.evaluate(x)
+    count = problem.evaluations
+    z = v.to_unit(x)
+    assert problem.evaluate(v.from_unit(z + 0.1 * NEAR_DUPLICATE)) is ev
+    assert problem.evaluations == count
+    other = problem.evaluate(v.from_unit(z + 1e-6))
+    assert other is not ev and problem.evaluations == count + 1
+    assert other.objective != ev.objective
+
+
 # ---- influence factors ----
 
 
