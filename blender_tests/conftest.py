@@ -15,3 +15,22 @@ if str(REPO_ROOT) not in sys.path:
 def rng() -> np.random.Generator:
     """A deterministic random generator, fresh for each test."""
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def count_calls(monkeypatch):
+    """``count_calls(obj, "name")`` wraps obj.name for the rest of the test and returns the list of its
+    calls (one entry per call)."""
+
+    def install(obj, name):
+        calls = []
+        original = getattr(obj, name)
+
+        def counting(*args, **kwargs):
+            calls.append(1)
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(obj, name, counting)
+        return calls
+
+    return install

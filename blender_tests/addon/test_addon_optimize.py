@@ -37,6 +37,18 @@ def one_lamp_desk(scene, power=100.0):
     return objs, lamp
 
 
+def desk_with_a_free_spot(scene):
+    """one_lamp_desk plus a spot with free direction and exponent, and brightness in the objective: a
+    problem that takes many iterations."""
+    objs, lamp = one_lamp_desk(scene)
+    spot = cb.add_light("Spot", "SPOT", (0.6, 0.6, 2.3), 300.0, spot_size=np.radians(70))
+    spot.rotation_euler = (np.radians(35), 0, np.radians(-45))
+    spot.radiopt.role = "SPOT"
+    spot.radiopt.spot_free_exponent = True
+    scene.radiopt.objective.brightness_weight = 0.3
+    return objs, lamp, spot
+
+
 def least_power(scene, lamp):
     """The known optimum: radiosity is linear in the lamp's power, so the least power meeting
     min E ≥ 300 lx scales the current power by 300 / min E."""
@@ -115,12 +127,7 @@ def test_worker_thread_hands_iterations_to_the_main_thread(addon):
 
 def test_cancel_keeps_the_best_design_so_far(addon):
     scene = addon
-    objs, lamp = one_lamp_desk(scene)
-    spot = cb.add_light("Spot", "SPOT", (0.6, 0.6, 2.3), 300.0, spot_size=np.radians(70))
-    spot.rotation_euler = (np.radians(35), 0, np.radians(-45))
-    spot.radiopt.role = "SPOT"
-    spot.radiopt.spot_free_exponent = True
-    scene.radiopt.objective.brightness_weight = 0.3
+    desk_with_a_free_spot(scene)
     job = job_module.gather(bpy.context, optimize=True)
     worker = job_module.Worker(operators._optimize_target(job), synchronous=True)
     seen = []
@@ -159,12 +166,7 @@ def test_modal_loop_with_a_worker_thread_and_escape(addon, monkeypatch):
     events drain the worker's queue, write status and colours each iteration; ESC cancels and the best
     design so far is kept."""
     scene = addon
-    objs, lamp = one_lamp_desk(scene)
-    spot = cb.add_light("Spot", "SPOT", (0.6, 0.6, 2.3), 300.0, spot_size=np.radians(70))
-    spot.rotation_euler = (np.radians(35), 0, np.radians(-45))
-    spot.radiopt.role = "SPOT"
-    spot.radiopt.spot_free_exponent = True
-    scene.radiopt.objective.brightness_weight = 0.3
+    objs, _, _ = desk_with_a_free_spot(scene)
     scene.radiopt.max_iterations = 40
 
     plain = job_module.Worker.report

@@ -185,3 +185,19 @@ def test_solves_meet_their_tolerance_and_do_not_depend_on_threads():
         assert info.converged and info_t.converged and 0 < info.residual <= 1e-8
     np.testing.assert_array_equal(out[1][0], out[2][0])
     np.testing.assert_array_equal(out[1][1], out[2][1])
+
+
+def test_chained_channels_start_from_the_previous_channel():
+    """Grey surfaces under white light: channel 1 and 2 solve from channel 0's solution, which is theirs."""
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix()
+    rng = np.random.default_rng(2)
+    rho = np.repeat(rng.uniform(0.2, 0.9, (F.shape[0], 1)), 3, axis=1)
+    rhs = np.repeat(rng.random((F.shape[0], 1)), 3, axis=1) * rho
+    tr = Transport(F, tolerance=1e-8, threads=1)
+    plain, info = tr.solve(rho, rhs)
+    chained, info_chained = tr.solve(rho, rhs, chain_channels=True)
+    assert info_chained.converged and info_chained.residual <= 1e-8
+    assert info_chained.iterations * 2 < info.iterations  # channels 1 and 2 start converged
+    np.testing.assert_allclose(chained, plain, rtol=1e-6)

@@ -173,7 +173,7 @@ def test_elementwise_goal_gradient(model, quantity):
     assert_gradient(g, fd)
 
 
-def test_combined_gradient_is_one_adjoint(model):
+def test_combined_gradient_is_one_adjoint(model, count_calls):
     goals = [
         {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300},
         {"objects": ["Floor"], "quantity": "brightness", "stat": "avg", "op": "=", "value": 1.0},
@@ -182,18 +182,8 @@ def test_combined_gradient_is_one_adjoint(model):
     x = interior_point(problem, seed=11)
     ev = problem.evaluate(x)
     coefs = np.array([0.7, -2.0])
-    calls = []
-    original = model.transport.solve_adjoint
-
-    def counting(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    model.transport.solve_adjoint = counting
-    try:
-        g = problem.gradient(ev, 1.3, coefs)
-    finally:
-        model.transport.solve_adjoint = original
+    calls = count_calls(model.transport, "solve_adjoint")
+    g = problem.gradient(ev, 1.3, coefs)
     assert len(calls) == 1
     fd = central_differences(problem, x, lambda e: problem.scalar(e, 1.3, coefs))
     assert_gradient(g, fd)

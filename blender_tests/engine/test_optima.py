@@ -218,22 +218,12 @@ def test_multistart_is_deterministic_and_keeps_the_best(two_lamps):
     assert runs[0].objective <= single.objective * (1 + 1e-6)
 
 
-def test_power_only_problems_use_influence_factors(two_lamps):
+def test_power_only_problems_use_influence_factors(two_lamps, count_calls):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     problem = build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL])
     assert problem.influence is not None and problem.influence.solves == 2
-    calls = []
-    original = two_lamps.transport.solve
-
-    def counting(*args, **kwargs):
-        calls.append(1)
-        return original(*args, **kwargs)
-
-    two_lamps.transport.solve = counting
-    try:
-        optimize(problem)
-    finally:
-        two_lamps.transport.solve = original
+    calls = count_calls(two_lamps.transport, "solve")
+    optimize(problem)
     assert calls == []  # no solve during the optimization
 
 

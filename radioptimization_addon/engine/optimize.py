@@ -248,7 +248,7 @@ class Problem:
         x = np.asarray(x, dtype=np.float64)
         key = x.tobytes()
         hit = self._cache.get(key)
-        if hit is None and NEAR_DUPLICATE > 0 and self._cache:
+        if hit is None and self._cache:
             # A line search that has shrunk its step below the solver's resolution asks for points 1e-13
             # apart; re-solving each from another warm start returns noise of the tolerance's size
             # (measured: up to 40 solves per search). Such a point gets its neighbour's evaluation.

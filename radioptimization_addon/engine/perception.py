@@ -101,18 +101,22 @@ class Perception:
     def differentiated(self) -> bool:
         return self.adaptation_mode == "differentiated"
 
+    def _exitance(self, element_radiosity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """max(M, 0) + M_floor (N,) lm/m² and where M >= 0. Luminous exitance M is clamped at 0: a dark
+        element's radiosity can come out of the solver a hair below 0 (an error within the solve's
+        tolerance), which the logarithm must not see."""
+        lum = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS)
+        lit = lum >= 0
+        return np.where(lit, lum, 0.0) + self.exitance_floor, lit
+
     def adaptation_level(self, element_radiosity: np.ndarray) -> float:
         """α = area-weighted mean log10 luminance (lamberts) over the considered elements."""
-        m = np.maximum(LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS), 0.0) + self.exitance_floor
+        m, _ = self._exitance(element_radiosity)
         return float(self.adaptation_weights @ np.log10(m * LAMBERT_PER_LM_M2))
 
     def evaluate(self, element_radiosity: np.ndarray) -> BrightnessField:
-        """Brightness of every element from its radiosity B (N, 3) W/m². Luminous exitance is clamped
-        at 0: a dark element's radiosity can come out of the solver a hair below 0 (an error within the
-        solve's tolerance), which the logarithm must not see."""
-        lum = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS)
-        lit = lum >= 0
-        m = np.where(lit, lum, 0.0) + self.exitance_floor
+        """Brightness of every element from its radiosity B (N, 3) W/m²."""
+        m, lit = self._exitance(element_radiosity)
         ell = np.log10(m * LAMBERT_PER_LM_M2)
         if self.adaptation_mode == "fixed" and self.fixed_adaptation is not None:
             alpha = float(self.fixed_adaptation)

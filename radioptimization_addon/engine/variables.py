@@ -553,26 +553,6 @@ class VariableSet:
         return out
 
 
-def _solve_channel_by_channel(transport, rho: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, SolveInfo]:
-    """Forward solve of the three channels, each started from the previous channel's solution scaled by
-    the ratio of their right-hand sides (exact for grey surfaces under white light): ~20% fewer GMRES
-    steps than three cold starts (measured on scripts/bench_optimize.py's lamps)."""
-    out = np.zeros_like(rhs)
-    iterations, worst, ok = 0, 0.0, True
-    for c in range(rhs.shape[1]):
-        guess = None
-        if c > 0 and np.any(out[:, c - 1]):
-            prev = rhs[:, c - 1]
-            ratio = np.divide(rhs[:, c], prev, out=np.zeros(len(prev)), where=prev != 0)
-            guess = (out[:, c - 1] * ratio)[:, None]
-        x, info = transport.solve(rho[:, c : c + 1], rhs[:, c : c + 1], x0=guess)
-        out[:, c] = x[:, 0]
-        iterations += info.iterations
-        worst = max(worst, info.residual)
-        ok &= info.converged
-    return out, SolveInfo(iterations, worst, bool(ok))
-
-
 class InfluenceFactors:
     """The paper's influence factors (§4.4): with reflectances and spot shapes fixed, radiosity is
     linear in the source strengths, so one solve per source gives, for any strengths s,
@@ -618,7 +598,7 @@ class InfluenceFactors:
                 e = emission_per_strength(model, k)
                 if e is not None:
                     self._emission[c] += w * e
-            r, info = _solve_channel_by_channel(model.transport, rho, rho * self._direct[c])
+            r, info = model.transport.solve(rho, rho * self._direct[c], chain_channels=True)
             self._reflected[c] = r
             self._irradiance[c] = self._direct[c] + model.transport.gather(r)
             iterations += info.iterations
