@@ -205,7 +205,12 @@ def main(argv=None) -> int:
 
     figures["objective_gradient_s"], g_adjoint = timed(evaluate_and_gradient)
     ev = problem.evaluate(x)
-    figures["adjoint_gradient_s"], _ = timed(lambda: problem.gradient(ev, 1.0, coefs, tag="bench"))
+
+    def cold_adjoint_gradient():
+        problem.reset()  # no warm start, no gradient kept from the last call
+        return problem.gradient(ev, 1.0, coefs)
+
+    figures["adjoint_gradient_s"], _ = timed(cold_adjoint_gradient)
     figures["fd_gradient_s"], g_fd = timed(
         lambda: problem.gradient(ev, 1.0, coefs, mode="finite_difference"), 1
     )
@@ -217,7 +222,7 @@ def main(argv=None) -> int:
         f"= {figures['objective_gradient_over_solve']:.2f} x one forward solve (target <= 3)"
     )
     print(
-        f"adjoint gradient alone: {figures['adjoint_gradient_s']:.3f} s; finite differences "
+        f"adjoint gradient alone (cold): {figures['adjoint_gradient_s']:.3f} s; finite differences "
         f"({v.size} variables): {figures['fd_gradient_s']:.3f} s; FD / adjoint = "
         f"{figures['fd_over_adjoint']:.1f} (target >= 10); max relative difference {err:.1e}"
     )

@@ -201,3 +201,53 @@ def test_chained_channels_start_from_the_previous_channel():
     assert info_chained.converged and info_chained.residual <= 1e-8
     assert info_chained.iterations * 2 < info.iterations  # channels 1 and 2 start converged
     np.testing.assert_allclose(chained, plain, rtol=1e-6)
+
+
+def test_solves_from_a_span_of_earlier_solutions():
+    """A right-hand side in the span of the last solutions (forward or adjoint, same reflectance) is
+    solved from the span's combination without a GMRES step; the products F x and Fᵀ(ρ∘λ) come with
+    every solve; a solution that fell out of the span needs steps again; after a change of one object's
+    reflectance it still converges to a cold solve's answer, in fewer steps."""
+    from radioptimization_addon.engine.solver import SolutionSpan, Transport
+
+    F = _random_transport_matrix()
+    n = F.shape[0]
+    rng = np.random.default_rng(4)
+    tr = Transport(F, tolerance=1e-8, threads=1)
+    rho = rng.uniform(0.2, 0.9, (n, 3))
+    rhs = [rng.random((n, 3)) for _ in range(4)]
+    mix = 0.3 * rhs[1] - 1.2 * rhs[2] + 2.0 * rhs[3]
+    for solve, product in ((tr.solve, lambda x: F @ x), (tr.solve_adjoint, lambda x: F.T @ (rho * x))):
+        span = SolutionSpan(n, size=3)
+        for b in rhs:  # solved 1000× tighter than the mix below, so their combination meets its tolerance
+            x, info = solve(rho, b, x0=span, tolerance=1e-11)
+            assert info.iterations > 0 and info.converged
+            np.testing.assert_allclose(info.product, product(x), rtol=1e-9)  # adjoint: Fᵀ w, w ≈ ρ∘λ
+        cold, cold_info = solve(rho, mix)
+        x, info = solve(rho, mix, x0=span)
+        assert info.iterations == 0 and info.converged and info.residual <= 1e-8
+        np.testing.assert_allclose(x, cold, rtol=1e-6, atol=1e-7 * np.abs(cold).max())
+        np.testing.assert_allclose(info.product, product(x), rtol=1e-6)
+        assert solve(rho, rhs[0], x0=span)[1].iterations > 0  # the oldest of four fell out of three
+        rho2 = rho.copy()  # one object's reflectance changed, as an optimizer step does
+        rho2[: n // 20] *= 1.1
+        x, info = solve(rho2, rhs[3], x0=span)
+        assert info.converged and info.residual <= 1e-8
+        assert info.iterations < solve(rho2, rhs[3])[1].iterations
+        np.testing.assert_allclose(x, solve(rho2, rhs[3])[0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_spread_reads_only_the_rows_a_cotangent_touches(threads):
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix()
+    n = F.shape[0]
+    rng = np.random.default_rng(5)
+    tr = Transport(F, threads=threads)
+    sparse = np.zeros((n, 3))
+    rows = rng.choice(n, 40, replace=False)
+    sparse[rows] = rng.random((40, 3))
+    dense = rng.random((n, 3))
+    for g in (sparse, dense, np.zeros((n, 3))):
+        np.testing.assert_allclose(tr.spread(g), F.T @ g, rtol=1e-12, atol=1e-14)

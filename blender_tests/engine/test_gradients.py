@@ -217,6 +217,22 @@ def test_designs_closer_than_the_solver_resolves_share_one_evaluation(model):
     assert other.objective != ev.objective
 
 
+def test_a_repeated_gradient_request_is_not_solved_again(model, count_calls):
+    """A line search landing on a cached evaluation asks for the same gradient again: it is reused, and
+    any change of the coefficients solves anew."""
+    problem = build_problem(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
+    ev = problem.evaluate(interior_point(problem, seed=6))
+    calls = count_calls(model.transport, "solve_adjoint")
+    g = problem.gradient(ev, 1.0)
+    again = problem.gradient(ev, 1.0)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(again, g)
+    again[0] += 1.0  # the caller's copy
+    np.testing.assert_array_equal(problem.gradient(ev, 1.0), g)
+    np.testing.assert_allclose(problem.gradient(ev, 2.0), 2.0 * g, rtol=1e-5)
+    assert len(calls) == 2
+
+
 # ---- influence factors ----
 
 

@@ -27,15 +27,20 @@ from .scene import AreaLight, PointLight, Scene, SpotLight
 
 @dataclass
 class SampleGeometry:
-    """Sample points on the elements seen from a point source: unit directions from the source to each
-    point, and the signed geometric term cos θ / r² (front side positive) times visibility."""
+    """The sample points on the elements that a point source reaches (visible, not edge-on), as flat
+    arrays: the unit direction from the source to each point, its geometric term cos θ / r² and the
+    element side it lies on. Unreached samples are not stored (measured: half the work of a spot's
+    re-evaluation on scripts/bench_optimize.py's office)."""
 
-    direction: np.ndarray  # (N, S, 3) float32
-    g: np.ndarray  # (N, S) float64: (−d·n)/r² · visible
+    direction: np.ndarray  # (M, 3) float32
+    g: np.ndarray  # (M,) float64: |d·n| / r² (> 0)
+    side: np.ndarray  # (M,) element side of each sample: i (front) or N + i (back)
+    sides: int  # 2N
+    samples: int  # S, samples per element
 
-    def per_side(self, weight: np.ndarray) -> np.ndarray:
-        """Average over samples of weight·g on the front (g > 0) and back (g < 0) sides -> (2N,)."""
-        return _split_sides(self.g, weight)
+    def per_side(self, weight: np.ndarray | float = 1.0) -> np.ndarray:
+        """Mean over each side's S samples of weight · g -> (2N,) (weight: scalar or per sample)."""
+        return np.bincount(self.side, weights=weight * self.g, minlength=self.sides) / self.samples
 
 
 @dataclass
@@ -62,26 +67,17 @@ class Source:
 
     def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray):
         """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn."""
-        d = self.geometry.direction.astype(np.float64)
-        c = np.clip(d @ direction, 0.0, None)
-        n = self.elements_count
-        gw = weight_side[:n, None] * np.maximum(self.geometry.g, 0.0) + weight_side[n:, None] * np.maximum(
-            -self.geometry.g, 0.0
-        )
-        s_count = self.geometry.g.shape[1]
-        gw = gw / s_count
+        geo = self.geometry
+        d = geo.direction.astype(np.float64)
+        c = d @ direction
+        lit = c > 0
+        d, c = d[lit], c[lit]
+        gw = weight_side[geo.side[lit]] * geo.g[lit] / geo.samples
         k = (exponent + 1.0) / (2.0 * np.pi)
-        pos = c > 0
-        cn = np.where(pos, c, 1.0) ** exponent * pos
-        cn1 = np.where(pos, c, 1.0) ** (exponent - 1.0) * pos
-        d_dir = np.einsum("ns,nsk->k", gw * k * exponent * cn1, d)
-        logc = np.log(np.where(pos, c, 1.0))
-        d_exp = float(np.sum(gw * cn * (1.0 / (2.0 * np.pi) + k * logc)))
+        cn1 = c ** (exponent - 1.0)
+        d_dir = (gw * k * exponent * cn1) @ d
+        d_exp = float(gw @ (cn1 * c * (1.0 / (2.0 * np.pi) + k * np.log(c))))
         return d_dir, d_exp
-
-    @property
-    def elements_count(self) -> int:
-        return self.geometry.g.shape[0]
 
 
 def _sample_points(elements: Elements, samples: int, rng) -> np.ndarray:
@@ -105,7 +101,13 @@ def _point_geometry(elements: Elements, caster: RayCaster, points: np.ndarray, e
         origin.reshape(-1, 3), to_light.reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1)
     ).reshape(r.shape)
     g = np.where(blocked, 0.0, cos / (r * r + soft_radius**2))
-    return SampleGeometry(direction=(-to_light).astype(np.float32), g=g)
+    element, sample = np.nonzero(g)
+    n, samples = g.shape
+    gs = g[element, sample]
+    return SampleGeometry(
+        direction=(-to_light[element, sample]).astype(np.float32), g=np.abs(gs),
+        side=np.where(gs > 0, element, n + element), sides=2 * n, samples=samples,
+    )
 
 
 def _area_pairs(
@@ -176,7 +178,7 @@ def _point_source(lamp: PointLight, elements, caster, points, eps) -> Source:
     geo = _point_geometry(elements, caster, points, eps, lamp.position, _soft_radius(lamp))
     # Cycles: intensity c·P/(4π) W/sr (light_units.point_intensity) -> irradiance I·cosθ/r².
     per_watt = light_units.point_intensity(1.0)
-    h = _split_sides(geo.g) * per_watt
+    h = geo.per_side() * per_watt
     return Source(
         name=lamp.name, kind="point", strength=float(lamp.power), color=lamp.color.copy(),
         unit=h[:, None] * lamp.color[None, :], reach=h > 0,
@@ -186,7 +188,7 @@ def _point_source(lamp: PointLight, elements, caster, points, eps) -> Source:
 
 def _spot_source(lamp: SpotLight, elements, caster, points, eps) -> Source:
     geo = _point_geometry(elements, caster, points, eps, lamp.position, _soft_radius(lamp))
-    reach = geo.per_side(1.0) > 0
+    reach = geo.per_side() > 0
     if lamp.model == "blender":
         # Cycles: on-axis P/(4π), smoothstep cone edge (light_units.blender_spot_intensity).
         cos_t = geo.direction.astype(np.float64) @ lamp.direction

@@ -27,11 +27,18 @@ goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to them:
   multiplier per element, which is exact; other goals use their smooth stat. μ starts at 10 and grows
   ×10 when the PHR measure max |max(c, −λ/μ)| shrinks by less than 4× in a round; λ ← max(0, λ + μc)
   (λ starts at 1, i.e. a goal is first assumed to be worth one objective scale). Inner solves are
-  inexact at first (ftol 10⁻⁴, pgtol 10⁻³, tightened ×10⁻² / ×10⁻¹ per round down to 10⁻¹² / 10⁻⁸).
-  The rounds end when the measure is ≤ ``PENALTY_TOLERANCE`` (0.1%) at the final tolerances, or μ
-  reaches 10⁸ (goals infeasible). A feasible goal therefore ends within 0.1%: a user who asks for
-  300 lx gets ≥ 299.7 lx. Convergence on problems with many active goals and nonlinear variables
-  (spot directions) can take a few hundred iterations; ``slsqp`` often needs fewer.
+  inexact at first (ftol 10⁻⁴, pgtol 10⁻³, tightened ×10⁻³ / ×10⁻² per round down to 10⁻¹² / 10⁻⁸)
+  and take at most ``INNER_MAX_ITERATIONS`` (40) L-BFGS-B iterations: a longer round grinds on
+  multipliers that are still off. The rounds end when the measure is ≤ ``PENALTY_TOLERANCE`` (0.5%)
+  after a round that converged at the final tolerances, or μ reaches 10⁸ (goals infeasible). A feasible
+  goal therefore ends within 0.5% (design.md promises 1%): a user who asks for 300 lx gets ≥ 298.5 lx.
+  Convergence on problems with many active goals and nonlinear variables (spot directions) can take a
+  few hundred iterations.
+
+Inside an optimizer every forward solve starts from the least-residual combination of the last
+``WARM_SOLUTIONS`` solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's,
+and adjoint solves stop at ``OPTIMIZER_ADJOINT_TOLERANCE`` (10⁻³); a gradient asked again for the same
+evaluation and coefficients (a line search landing on a cached point) is not solved again.
 - ``"paper"``: the paper's method: unconstrained BFGS on objective + W · Σ_j A_j · violation_j²
   (area-weighted quadratic penalties, A_j the goal's area in m², W = ``penalty_weight``, default 1000)
   + barrier terms μ_b · ((z − 0)⁻⁴ + (1 − z)⁻⁴) (μ_b = 10⁻¹⁶) with z clamped to [ε, 1 − ε]
@@ -62,29 +69,39 @@ from .goals import GOAL_TOLERANCE, BoundGoal, DesignGoal, GoalResult
 from .objectives import Cotangent, Measures, Objective, ObjectiveTerm, TermLibrary
 from .perception import Perception
 from .radiosity import RadiosityModel, Solution
+from .solver import SolutionSpan
 from .variables import InfluenceFactors, LightingState, VariableSet
 
 METHODS = ("lbfgsb", "paper", "slsqp", "trust-constr")
 GRADIENT_MODES = ("adjoint", "finite_difference")
 FD_STEP = 1e-6  # normalized coordinates
-PENALTY_TOLERANCE = 1e-3  # lbfgsb: goals met within 0.1% of their scale before the rounds stop
+PENALTY_TOLERANCE = 5e-3  # lbfgsb: goals met within 0.5% of their scale before the rounds stop
 PENALTY_START, PENALTY_GROWTH, PENALTY_MAX = 10.0, 10.0, 1e8
 PENALTY_ROUNDS = 30
 PENALTY_MULTIPLIER_START = 1.0
 LINE_SEARCH_STEPS = 50  # L-BFGS-B maxls: the narrow step window in front of a steep penalty needs more
 STATIONARY_GRADIENT = 1e-4  # an "ABNORMAL" L-BFGS-B exit counts as converged below this projected gradient
 INNER_FTOL, INNER_GTOL = 1e-12, 1e-8  # final L-BFGS-B tolerances (relative f reduction, projected gradient)
-INNER_FTOL_START, INNER_FTOL_SHRINK = 1e-4, 1e-2  # with goals: round k uses max(final, start·shrink^k)
-INNER_GTOL_START, INNER_GTOL_SHRINK = 1e-3, 1e-1
+INNER_FTOL_START, INNER_FTOL_SHRINK = 1e-4, 1e-3  # with goals: round k uses max(final, start·shrink^k)
+INNER_GTOL_START, INNER_GTOL_SHRINK = 1e-3, 1e-2
 PAPER_PENALTY_WEIGHT = 1000.0
 PAPER_BARRIER_WEIGHT = 1e-16
 PAPER_CLAMP = 1e-4
 CACHE_SIZE = 16
+# L-BFGS-B iterations per penalty round: past this, a round is grinding on a merit whose multipliers are
+# still off (measured on scripts/bench_optimize.py: 99 iterations for 0.5% of objective); updating them
+# does more. A capped round does not count as converged.
+INNER_MAX_ITERATIONS = 40
+WARM_SOLUTIONS = 12  # recent solutions whose best combination starts the next solve (solver.SolutionSpan)
 NEAR_DUPLICATE = 1e-10  # designs this close (max normalized distance) share one evaluation (Problem.evaluate)
 # Solves inside the early (inexact) penalty rounds may use a looser residual: factor × the model's. Measured
 # at 10: 11% fewer evaluations on scripts/bench_optimize.py, but the conference-room clarity study then ends
 # in a worse local optimum at its iteration limit (one spot, dark walls) instead of converging; so 1 (off).
 OPTIMIZER_TOLERANCE_FACTOR = 1.0
+# Adjoint solves inside the optimizers stop at this relative residual: a gradient 0.1% off still points
+# downhill, and L-BFGS-B's tests are on f (measured on scripts/bench_optimize.py: an optimum as good, half
+# the adjoint's GMRES steps). Problem.gradient outside an optimizer solves at the model's.
+OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 
 
 @dataclass
@@ -210,9 +227,11 @@ class Problem:
         self.gradient_evaluations = 0
         self.solve_seconds = 0.0
         self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()
-        self._warm_forward = None
-        self._warm_adjoint: dict[str, np.ndarray] = {}
+        self._warm_forward = SolutionSpan(model.n_active, WARM_SOLUTIONS)  # forward solves start from it
+        self._warm_adjoint: dict[str, SolutionSpan] = {}  # per kind of scalar (gradient's tag)
         self.solve_tolerance: float | None = None  # None: the model's (Settings.tolerance)
+        self.adjoint_tolerance: float | None = None  # None: solve_tolerance
+        self._last_gradient: tuple | None = None  # (evaluation, arguments, gradient) of the last call
         if use_influence is None:
             use_influence = self.variables.power_only and gradient == "adjoint"
         self.influence = None
@@ -237,8 +256,9 @@ class Problem:
     def reset(self):
         """Forget cached evaluations and warm starts (the next solves start cold)."""
         self._cache.clear()
-        self._warm_forward = None
+        self._warm_forward = SolutionSpan(self.model.n_active, WARM_SOLUTIONS)
         self._warm_adjoint.clear()
+        self._last_gradient = None
 
     @property
     def n_goals(self) -> int:
@@ -271,7 +291,6 @@ class Problem:
                 state.strengths, state.reflectance, state.units, x0=self._warm_forward,
                 tolerance=self.solve_tolerance,
             )
-            self._warm_forward = solution.reflected
         self.solve_seconds += time.perf_counter() - t0
         ev = self._measure(x, state, solution, fields)
         self.evaluations += 1
@@ -339,6 +358,17 @@ class Problem:
         + Σ_j Σ_i element_coefs[j][i] · c_ij  (c_ij: goal j's per-element constraints, elementwise goals).
         ``tag`` names the warm start of the adjoint solve (one per kind of scalar)."""
         mode = mode or self.gradient_mode
+        # A line search that lands on a cached evaluation asks again with the same coefficients.
+        args = (tag, mode, float(objective_coef), None if goal_coefs is None else np.asarray(goal_coefs).tobytes(),
+                tuple((j, np.asarray(c).tobytes()) for j, c in sorted((element_coefs or {}).items())))
+        last = self._last_gradient
+        if last is not None and last[0] is ev and last[1] == args:
+            return last[2].copy()
+        grad = self._gradient(ev, objective_coef, goal_coefs, tag, mode, element_coefs)
+        self._last_gradient = (ev, args, grad)
+        return grad.copy()
+
+    def _gradient(self, ev, objective_coef, goal_coefs, tag, mode, element_coefs) -> np.ndarray:
         self.gradient_evaluations += 1
         if mode == "finite_difference":
             return self._finite_difference(ev, objective_coef, goal_coefs, element_coefs)
@@ -370,10 +400,12 @@ class Problem:
         t0 = time.perf_counter()
         tr = model.transport
         rho = model.side_values(ev.state.reflectance)
+        if tag not in self._warm_adjoint:
+            self._warm_adjoint[tag] = SolutionSpan(na, WARM_SOLUTIONS)
         lam, _ = tr.solve_adjoint(
-            rho, g_b + np.asarray(tr.FT @ g_i), x0=self._warm_adjoint.get(tag), tolerance=self.solve_tolerance
+            rho, g_b + tr.spread(g_i), x0=self._warm_adjoint[tag],
+            tolerance=self.solve_tolerance if self.adjoint_tolerance is None else self.adjoint_tolerance,
         )
-        self._warm_adjoint[tag] = lam
         self.solve_seconds += time.perf_counter() - t0
         return self.variables.gradient(
             ev.x,
@@ -463,10 +495,12 @@ def optimize(
     evaluations0, gradients0 = problem.evaluations, problem.gradient_evaluations
     # Solves inside the optimizer run at a looser tolerance; the reported solution at the model's.
     saved_tolerance = problem.solve_tolerance
+    saved_adjoint, problem.adjoint_tolerance = problem.adjoint_tolerance, OPTIMIZER_ADJOINT_TOLERANCE
     try:
         return _optimize(problem, method, max_iterations, starts, seed, callback, penalty_weight, t_start,
                          evaluations0, gradients0, saved_tolerance)
     finally:
+        problem.adjoint_tolerance = saved_adjoint
         if problem.solve_tolerance != saved_tolerance:
             problem.solve_tolerance = saved_tolerance
             problem._cache.clear()
@@ -709,7 +743,7 @@ class _Run:
                 bounds=bounds,
                 callback=self.scipy_callback,
                 options={
-                    "maxiter": self.remaining(),
+                    "maxiter": min(self.remaining(), INNER_MAX_ITERATIONS),
                     "ftol": ftol,
                     "gtol": gtol,
                     "maxcor": 20,

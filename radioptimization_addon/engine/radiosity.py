@@ -21,7 +21,7 @@ from .meshing import Elements, adjacency, build_elements, corner_interpolation, 
 from .photometry import illuminance_lx, luminance_cd_m2
 from .raycast import RayCaster
 from .scene import Scene
-from .solver import SolveInfo, Transport
+from .solver import SolutionSpan, SolveInfo, Transport
 
 
 @dataclass
@@ -207,17 +207,19 @@ class RadiosityModel:
         strengths: np.ndarray | None = None,
         reflectance: np.ndarray | None = None,
         units: list[np.ndarray] | None = None,
-        x0: np.ndarray | None = None,
+        x0: np.ndarray | SolutionSpan | None = None,
         tolerance: float | None = None,
     ) -> Solution:
         """Radiosity for a lighting state. ``reflectance`` is per element (N, 3); defaults are the
-        scene's own values. ``tolerance``: the solve's relative residual (default Settings.tolerance)."""
+        scene's own values. ``x0``: a starting guess for the reflected radiosity, or a SolutionSpan to
+        start from its best combination (and to which this solution is added). ``tolerance``: the
+        solve's relative residual (default Settings.tolerance)."""
         t0 = time.perf_counter()
         rho = self.side_values(self.elements.reflectance if reflectance is None else reflectance)
         h = self.direct(strengths, units)
         e = self.emission(strengths)
         r, info = self.transport.solve(rho, rho * h, x0=x0, tolerance=tolerance)
-        irr = h + self.transport.gather(r)
+        irr = h + info.product
         self.seconds["solve"] = time.perf_counter() - t0
         return Solution(radiosity=e + r, reflected=r, irradiance=irr, direct=h, info=info)
 

@@ -600,7 +600,7 @@ class InfluenceFactors:
                     self._emission[c] += w * e
             r, info = model.transport.solve(rho, rho * self._direct[c], chain_channels=True)
             self._reflected[c] = r
-            self._irradiance[c] = self._direct[c] + model.transport.gather(r)
+            self._irradiance[c] = self._direct[c] + info.product
             iterations += info.iterations
             worst = max(worst, info.residual)
             ok &= info.converged
