@@ -1,7 +1,7 @@
 """Benchmark of the optimization engine on a ~20k-element office.
 
     PYTHONPATH=. .venv/bin/python scripts/bench_optimize.py [--element-size 0.23] [--max-iterations 300]
-        [--methods lbfgsb] [--blas-threads 1] [--json OUT.json]
+        [--seed 0] [--methods lbfgsb] [--blas-threads 1] [--json OUT.json]
 
 Scene (engine/shapes): an 8 × 6 × 3 m room, six desks (a pedestal box and a separate top), eight ceiling
 point lamps with free power, four cos^n wall spots with free direction and exponent, the reflectance of
@@ -164,6 +164,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--element-size", type=float, default=0.23)
     ap.add_argument("--rays", type=int, default=128)
+    ap.add_argument("--seed", type=int, default=0, help="the form factors' ray seed (Settings.seed)")
     ap.add_argument("--max-iterations", type=int, default=300)
     ap.add_argument("--methods", default="lbfgsb", help="optimizer methods to time, e.g. lbfgsb,slsqp")
     ap.add_argument("--blas-threads", default="1", help="OPENBLAS_NUM_THREADS unless already set")
@@ -174,7 +175,7 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     model = RadiosityModel(
-        office_scene(), Settings(max_element_size=args.element_size, rays_per_side=args.rays)
+        office_scene(), Settings(max_element_size=args.element_size, rays_per_side=args.rays, seed=args.seed)
     )
     figures["elements"] = model.elements.count
     figures["model_s"] = time.perf_counter() - t0

@@ -25,7 +25,7 @@ goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to them:
   ``min >= K`` or ``max <= K`` says every element meets K, so it is imposed element by element,
   c_i = (K − q_i)/σ, with penalty μ/2 · Σ_i a_i max(0, c_i + λ_i/μ)² (a_i the area fraction) and one
   multiplier per element, which is exact; other goals use their smooth stat. μ starts at 10 and grows
-  ×10 when the PHR measure max |max(c, −λ/μ)| shrinks by less than 4× in a round; λ ← max(0, λ + μc)
+  ×10 when the PHR measure max |max(c, −λ/μ)| shrinks by less than 10× in a round; λ ← max(0, λ + μc)
   (λ starts at 1, i.e. a goal is first assumed to be worth one objective scale). Inner solves are
   inexact at first (ftol 10⁻⁴, pgtol 10⁻³, tightened ×10⁻³ / ×10⁻² per round down to 10⁻¹² / 10⁻⁸)
   and take at most ``INNER_MAX_ITERATIONS`` (40) L-BFGS-B iterations: a longer round grinds on
@@ -78,6 +78,7 @@ FD_STEP = 1e-6  # normalized coordinates
 PENALTY_TOLERANCE = 5e-3  # lbfgsb: goals met within 0.5% of their scale before the rounds stop
 PENALTY_START, PENALTY_GROWTH, PENALTY_MAX = 10.0, 10.0, 1e8
 PENALTY_ROUNDS = 30
+PENALTY_SHRINK = 0.1  # μ grows ×PENALTY_GROWTH unless a round shrinks the PHR measure at least 10×
 PENALTY_MULTIPLIER_START = 1.0
 LINE_SEARCH_STEPS = 50  # L-BFGS-B maxls: the narrow step window in front of a steep penalty needs more
 STATIONARY_GRADIENT = 1e-4  # an "ABNORMAL" L-BFGS-B exit counts as converged below this projected gradient
@@ -786,7 +787,7 @@ class _Run:
                 else np.maximum(0.0, lam[j] + mu * c)
                 for j, c in enumerate(cs)
             ]
-            if measure > 0.25 * previous:
+            if measure > PENALTY_SHRINK * previous:
                 mu = min(PENALTY_MAX, mu * PENALTY_GROWTH)
             previous = measure
         if self.start_iterations >= self.max_iterations and not converged:
