@@ -223,7 +223,7 @@ def test_solves_from_a_span_of_earlier_solutions():
             x, info = solve(rho, b, x0=span, tolerance=1e-11)
             assert info.iterations > 0 and info.converged
             np.testing.assert_allclose(info.product, product(x), rtol=1e-9)  # adjoint: Fᵀ w, w ≈ ρ∘λ
-        cold, cold_info = solve(rho, mix)
+        cold, _ = solve(rho, mix)
         x, info = solve(rho, mix, x0=span)
         assert info.iterations == 0 and info.converged and info.residual <= 1e-8
         np.testing.assert_allclose(x, cold, rtol=1e-6, atol=1e-7 * np.abs(cold).max())
@@ -232,9 +232,10 @@ def test_solves_from_a_span_of_earlier_solutions():
         rho2 = rho.copy()  # one object's reflectance changed, as an optimizer step does
         rho2[: n // 20] *= 1.1
         x, info = solve(rho2, rhs[3], x0=span)
+        cold, cold_info = solve(rho2, rhs[3])
         assert info.converged and info.residual <= 1e-8
-        assert info.iterations < solve(rho2, rhs[3])[1].iterations
-        np.testing.assert_allclose(x, solve(rho2, rhs[3])[0], rtol=1e-6)
+        assert info.iterations < cold_info.iterations
+        np.testing.assert_allclose(x, cold, rtol=1e-6)
 
 
 @pytest.mark.parametrize("threads", [1, 3])

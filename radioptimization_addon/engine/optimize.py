@@ -228,11 +228,10 @@ class Problem:
         self.gradient_evaluations = 0
         self.solve_seconds = 0.0
         self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()
-        self._warm_forward = SolutionSpan(model.n_active, WARM_SOLUTIONS)  # forward solves start from it
         self._warm_adjoint: dict[str, SolutionSpan] = {}  # per kind of scalar (gradient's tag)
+        self.reset()  # and: the forward solves' span, no last gradient
         self.solve_tolerance: float | None = None  # None: the model's (Settings.tolerance)
         self.adjoint_tolerance: float | None = None  # None: solve_tolerance
-        self._last_gradient: tuple | None = None  # (evaluation, arguments, gradient) of the last call
         if use_influence is None:
             use_influence = self.variables.power_only and gradient == "adjoint"
         self.influence = None
@@ -257,9 +256,9 @@ class Problem:
     def reset(self):
         """Forget cached evaluations and warm starts (the next solves start cold)."""
         self._cache.clear()
-        self._warm_forward = SolutionSpan(self.model.n_active, WARM_SOLUTIONS)
+        self._warm_forward = SolutionSpan(self.model.n_active, WARM_SOLUTIONS)  # forward solves start from it
         self._warm_adjoint.clear()
-        self._last_gradient = None
+        self._last_gradient: tuple | None = None  # (evaluation, arguments, gradient) of the last call
 
     @property
     def n_goals(self) -> int:
@@ -428,13 +427,14 @@ class Problem:
         h = model.direct(state.strengths, state.units)
         e = model.emission(state.strengths)
         r = base.solution.reflected
-        rhs = rho * h - rho0 * base.solution.direct + (rho - rho0) * tr.gather(r)
-        dr, _ = tr.solve(rho, rhs)
+        fr = tr.gather(r)
+        rhs = rho * h - rho0 * base.solution.direct + (rho - rho0) * fr
+        dr, info = tr.solve(rho, rhs)
         r_new = r + dr
         return Solution(
             radiosity=e + r_new,
             reflected=r_new,
-            irradiance=h + tr.gather(r_new),
+            irradiance=h + fr + info.product,  # F R' = F R + F ΔR, the latter from the solve
             direct=h,
             info=base.solution.info,
         )
