@@ -1,5 +1,6 @@
 """For the engine benchmark: build an engine Scene in Blender at the engine's element resolution and time
-a Cycles DIFFUSE bake to vertex colours of it (what a user would do instead of the radiosity solve).
+a Cycles DIFFUSE bake to vertex colours of it (the light mesh's pieces; what a user would do instead of the
+radiosity solve).
 
 Used by ``scripts/bench_engine.py`` in a subprocess (it needs the bpy module).
 """
@@ -45,7 +46,7 @@ def bake_scene(scene, max_element_size: float, samples: int, seed: int) -> dict:
     el = build_elements(scene, max_element_size)
     objs = []
     for oid, name in enumerate(el.object_names):
-        tri = el.tri[el.object_id == oid].reshape(-1, 3)
+        tri = el.piece_tri[el.object_id[el.piece_element] == oid].reshape(-1, 3)
         if not len(tri):
             continue
         n = len(tri) // 3
@@ -92,9 +93,12 @@ def bake_scene(scene, max_element_size: float, samples: int, seed: int) -> dict:
     bpy.ops.object.bake(type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT", "COLOR"}, target="VERTEX_COLORS",
                         margin=0)
     seconds = time.perf_counter() - t0
-    per_element = []
-    for ob in objs:  # objects in element order; 3 corners per element
+    per_piece = []
+    for ob in objs:  # objects in element order, pieces element by element; 3 corners per piece
         buf = np.empty(len(ob.data.loops) * 4, dtype=np.float32)
         ob.data.color_attributes["Bake"].data.foreach_get("color", buf)
-        per_element.append(buf.reshape(-1, 3, 4)[:, :, :3].mean(axis=1))
-    return {"bake_s": seconds, "element_radiance": np.concatenate(per_element).tolist()}
+        per_piece.append(buf.reshape(-1, 3, 4)[:, :, :3].mean(axis=1))
+    per_piece = np.concatenate(per_piece) * el.piece_area[:, None]  # area-weighted mean per element
+    per_element = np.stack([np.bincount(el.piece_element, per_piece[:, c], minlength=el.count)
+                            for c in range(3)], axis=1) / el.area[:, None]
+    return {"bake_s": seconds, "element_radiance": per_element.tolist()}

@@ -80,7 +80,7 @@ def test_perpendicular_rectangles_with_common_edge(l, w, h):
 def test_coaxial_disks(r1, r2, h):
     d1 = shapes.disk("A", [0, 0, 0], [0, 0, 1], r1, segments=96)
     d2 = shapes.disk("B", [0, 0, h], [0, 0, -1], r2, segments=96)
-    got = surface_factor(model_of(d1, d2, rays=4000), "A", "B")
+    got = surface_factor(model_of(d1, d2, rays=200_000), "A", "B")  # one element per disk
     assert got == pytest.approx(coaxial_disks(r1, r2, h), rel=0.02)
 
 
@@ -99,10 +99,10 @@ def closed_room(reflectance=0.5, size=0.5, rays=256):
 def test_closed_enclosure_rows_sum_to_one_and_reciprocity_per_surface_pair():
     from radioptimization_addon.engine.form_factors import form_factors
 
-    model = closed_room(rays=512)
+    model = closed_room(rays=16)
     el = model.elements
     n = el.count
-    F = form_factors(el, model.caster, 512, seed=5)
+    F = form_factors(el, model.caster, 2048, seed=5)  # ~500 elements: 2048 rays keep the noise well under 1%
     front = np.asarray(F[:n].sum(axis=1)).ravel()
     assert np.abs(front - 1).max() < 0.01  # inward sides: every ray hits the room
     # Reciprocity A_a F_ab = A_b F_ba, per pair of walls (inner sides).

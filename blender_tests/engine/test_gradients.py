@@ -102,15 +102,19 @@ def interior_point(problem, seed=7):
     return v.from_unit(z)
 
 
-def central_differences(problem, x, scalar, rel_step=1e-4):
+def central_differences(problem, x, scalar, rel_step=1e-3):
+    """Fourth-order central differences (truncation error O(h⁴): a plain central difference at 1e-4 of
+    the range misses a cos^n exponent's derivative under a brightness min by 1.3e-4, measured)."""
     v = problem.variables
     out = np.zeros(v.size)
     for i in range(v.size):
         h = rel_step * (v.upper[i] - v.lower[i])
-        xp, xm = x.copy(), x.copy()
-        xp[i] += h
-        xm[i] -= h
-        out[i] = (scalar(problem.evaluate(xp)) - scalar(problem.evaluate(xm))) / (2 * h)
+        f = {}
+        for k in (2, 1, -1, -2):
+            xk = x.copy()
+            xk[i] += k * h
+            f[k] = scalar(problem.evaluate(xk))
+        out[i] = (8 * (f[1] - f[-1]) - (f[2] - f[-2])) / (12 * h)
     return out
 
 

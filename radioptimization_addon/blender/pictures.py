@@ -18,7 +18,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..engine.meshing import element_corner_interpolation
+from ..engine.meshing import piece_corner_interpolation
 from ..engine.photometry import illuminance_lx, luminance
 
 PICTURE_OBJECT = "Radiopt Picture"
@@ -68,15 +68,16 @@ def exposure_for(radiance_luminance: np.ndarray) -> float:
 
 
 class PictureMesh:
-    """The element mesh of a model as a temporary Blender object with two colour attributes."""
+    """The light mesh of a model (drawn as its pieces, coloured by their elements) as a temporary Blender
+    object with two colour attributes."""
 
     def __init__(self, model, unit_scale: float = 1.0):
         el = model.elements
         self.model = model
-        self.interp = element_corner_interpolation(el)
-        verts = el.tri.reshape(-1, 3) / unit_scale  # engine metres -> Blender units
+        self.interp = piece_corner_interpolation(el)
+        verts = el.piece_tri.reshape(-1, 3) / unit_scale  # engine metres -> Blender units
         mesh = bpy.data.meshes.new(PICTURE_OBJECT)
-        n = el.count
+        n = el.piece_count
         mesh.vertices.add(3 * n)
         mesh.vertices.foreach_set("co", verts.astype(np.float32).ravel())
         mesh.loops.add(3 * n)
@@ -89,7 +90,7 @@ class PictureMesh:
         self.object = bpy.data.objects.new(PICTURE_OBJECT, mesh)
 
     def set_colours(self, name: str, per_element_rgb: np.ndarray) -> None:
-        corner = np.asarray(self.interp @ per_element_rgb)  # (3N, 3)
+        corner = np.asarray(self.interp @ per_element_rgb)  # (3P, 3)
         attr = self.mesh.color_attributes.get(name) or self.mesh.color_attributes.new(name, "FLOAT_COLOR", "CORNER")
         rgba = np.ones((len(corner), 4), dtype=np.float32)
         rgba[:, :3] = corner
@@ -103,7 +104,7 @@ class PictureMesh:
 
 def _default_camera(bscene, model):
     """A camera in a top corner of the scene's bounding box, looking at its centre."""
-    pts = model.elements.tri.reshape(-1, 3)
+    pts = model.elements.piece_tri.reshape(-1, 3)
     lo, hi = pts.min(0), pts.max(0)
     centre = (lo + hi) / 2
     eye = (lo + (hi - lo) * np.array([0.03, 0.03, 0.92])) / (float(bscene.unit_settings.scale_length) or 1.0)

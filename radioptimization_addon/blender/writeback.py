@@ -136,8 +136,8 @@ def element_colors(model, solution) -> np.ndarray:
 
 
 def write_result_meshes(model, solution, names: set[str], bscene=None) -> None:
-    """One mesh per named engine object, one triangle per radiosity element, coloured flat with the
-    element's B/π, in the collection "Radioptimization Results" (hidden from rendering, excluded from the
+    """One mesh per named engine object, the pieces of its light-mesh elements, each coloured flat with
+    its element's B/π, in the collection "Radioptimization Results" (hidden from rendering, excluded from the
     model). Result meshes of other objects are removed."""
     bscene = bscene or bpy.context.scene
     remove_result_meshes(keep=None)
@@ -150,15 +150,15 @@ def write_result_meshes(model, solution, names: set[str], bscene=None) -> None:
     for oid, name in enumerate(el.object_names):
         if name not in names:
             continue
-        idx = np.nonzero(el.object_id == oid)[0]
+        idx = np.nonzero(el.object_id[el.piece_element] == oid)[0]  # its pieces
         if not len(idx):
             continue
-        verts = el.tri[idx].reshape(-1, 3) / scale
+        verts = el.piece_tri[idx].reshape(-1, 3) / scale
         faces = np.arange(3 * len(idx)).reshape(-1, 3)
         mesh = bpy.data.meshes.new(name + RESULT_SUFFIX)
         mesh.from_pydata(verts.tolist(), [], faces.tolist())
         mesh.update()
-        write_corner_colors(mesh, np.repeat(colors[idx], 3, axis=0))
+        write_corner_colors(mesh, np.repeat(colors[el.piece_element[idx]], 3, axis=0))
         obj = bpy.data.objects.new(name + RESULT_SUFFIX, mesh)
         obj[RESULT_TAG] = name
         obj.hide_render = True

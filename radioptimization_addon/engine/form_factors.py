@@ -9,7 +9,9 @@ Measured (``scripts/bench_engine.py``, README): at K = 128 the analytic catalog 
 A_i F_ij = A_j F_ji holds in expectation (checked per surface pair in the tests).
 
 Sides: every element has a front (along its normal) and a back side; side i < N is element i's front,
-side N + i its back. Blender renders faces two-sided, so light reflects off both.
+side N + i its back. Blender renders faces two-sided, so light reflects off both. Elements are sets of
+pieces (meshing.py): rays start on the pieces, about each piece's own normal, and a hit on piece p is a
+hit on element ``piece_element[p]``, on the side the piece's normal says.
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 
-from .meshing import Elements
+from .meshing import Elements, sample_elements
 from .raycast import RayCaster
-from .sampling import cosine_directions, points_on_triangles, stratified_unit_square
+from .sampling import cosine_directions, stratified_unit_square
 
 RAYS_PER_CHUNK = 1 << 19
 
@@ -30,7 +32,7 @@ def ray_offset(elements: Elements) -> float:
     """Distance by which ray origins are lifted off their surface (scale-aware)."""
     if elements.count == 0:
         return 1e-5
-    extent = np.ptp(elements.tri.reshape(-1, 3), axis=0).max()
+    extent = np.ptp(elements.piece_tri.reshape(-1, 3), axis=0).max()
     return float(max(extent, 1e-3) * 1e-4)
 
 
@@ -57,9 +59,8 @@ def form_factors(
     if n == 0:
         return sp.csr_matrix((0, 0), dtype=dtype)
     k = int(rays_per_side)
-    normals = side_normals(elements).astype(np.float32)
-    tri = elements.tri.astype(np.float32)
-    normal32 = elements.normal.astype(np.float32)
+    piece_normal = elements.piece_normal.astype(np.float32)
+    piece_element = elements.piece_element
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)
     starts = list(range(0, ns, chunk))
@@ -72,14 +73,18 @@ def form_factors(
         elem = sides % n
         m = len(sides)
         # Stratify origins and directions independently; strata are paired in random order.
-        origins = points_on_triangles(tri[elem], stratified_unit_square(rng, m, k))
-        dirs = cosine_directions(normals[sides], stratified_unit_square(rng, m, k))
-        origins += eps * normals[sides][:, None, :]
-        prim, _ = caster.intersect(origins.reshape(-1, 3), dirs.reshape(-1, 3), threads=1)
+        origins, piece = sample_elements(elements, elem, stratified_unit_square(rng, m, k))
+        sign = np.where(sides < n, 1.0, -1.0).astype(np.float32)[:, None]
+        normals = (piece_normal[piece.reshape(-1)] * np.repeat(sign, k, axis=0))
+        dirs = cosine_directions(normals, stratified_unit_square(rng, m, k).reshape(-1, 1, 2)).reshape(-1, 3)
+        origins = origins.reshape(-1, 3).astype(np.float32) + eps * normals
+        del piece
+        prim, _ = caster.intersect(origins, dirs, threads=1)
         hit = prim >= 0
         row = np.repeat(np.arange(m, dtype=np.int64), k)[hit]
-        hit_elem = prim[hit]
-        facing = np.einsum("ij,ij->i", dirs.reshape(-1, 3)[hit], normal32[hit_elem])
+        hit_piece = prim[hit]
+        hit_elem = piece_element[hit_piece]
+        facing = np.einsum("ij,ij->i", dirs[hit], piece_normal[hit_piece])
         col = np.where(facing < 0, hit_elem, hit_elem + n)
         keys, counts = np.unique(row * ns + col, return_counts=True)
         return (

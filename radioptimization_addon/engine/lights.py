@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import light_units
-from .meshing import Elements
+from .meshing import Elements, sample_elements
 from .photometry import luminance
 from .raycast import RayCaster
-from .sampling import points_on_triangles, stratified_unit_square
+from .sampling import stratified_unit_square
 from .scene import AreaLight, PointLight, Scene, SpotLight
 
 
@@ -80,23 +80,27 @@ class Source:
         return d_dir, d_exp
 
 
-def _sample_points(elements: Elements, samples: int, rng) -> np.ndarray:
+def _sample_points(elements: Elements, samples: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Stratified points on every element (N, S, 3) and the normal of the piece each lies on."""
     uv = stratified_unit_square(rng, elements.count, samples)
-    return points_on_triangles(elements.tri, uv)  # (N, S, 3)
+    points, piece = sample_elements(elements, np.arange(elements.count), uv)
+    return points, elements.piece_normal[piece]
 
 
-def _point_geometry(elements: Elements, caster: RayCaster, points: np.ndarray, eps: float, light_pos,
+def _point_geometry(elements: Elements, caster: RayCaster, points, eps: float, light_pos,
                     soft_radius: float = 0.0):
-    """Visibility and cos/r² of sample points towards a point light at ``light_pos``. A soft radius R
-    makes it cos/(r² + R²): Cycles' soft falloff of a point/spot light of radius R is d²/(d² + R²)."""
-    side = np.sign(np.einsum("nsk,nk->ns", light_pos[None, None, :] - points, elements.normal))
+    """Visibility and cos/r² of sample points (points, normals) towards a point light at
+    ``light_pos``. A soft radius R makes it cos/(r² + R²): Cycles' soft falloff of a point/spot light of
+    radius R is d²/(d² + R²)."""
+    points, normals = points
+    side = np.sign(np.einsum("nsk,nsk->ns", light_pos[None, None, :] - points, normals))
     # Lift the origin off the surface towards the light's side, then aim from the lifted point, so the
     # shadow ray ends short of the light whatever its angle.
-    origin = points + side[..., None] * elements.normal[:, None, :] * eps
+    origin = points + side[..., None] * normals * eps
     v = light_pos[None, None, :] - origin
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
     to_light = v / r[..., None]
-    cos = np.einsum("nsk,nk->ns", to_light, elements.normal)
+    cos = np.einsum("nsk,nsk->ns", to_light, normals)
     blocked = caster.occluded(
         origin.reshape(-1, 3), to_light.reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1)
     ).reshape(r.shape)
@@ -116,12 +120,13 @@ def _area_pairs(
 ):
     """Direct transfer between element sample points (N, S, 3) and paired emitter points (N, S, 3):
     returns per-pair (cos_l/r², signed receiver cos, visibility) for one- or two-sided emitters."""
-    side = np.sign(np.einsum("nsk,nk->ns", light_pts - points, elements.normal))
-    origin = points + side[..., None] * elements.normal[:, None, :] * eps  # as in _point_geometry
+    points, normals = points
+    side = np.sign(np.einsum("nsk,nsk->ns", light_pts - points, normals))
+    origin = points + side[..., None] * normals * eps  # as in _point_geometry
     v = light_pts - origin  # receiver -> light
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
     to_light = v / r[..., None]
-    cos_r = np.einsum("nsk,nk->ns", to_light, elements.normal)
+    cos_r = np.einsum("nsk,nsk->ns", to_light, normals)
     cos_l = -np.einsum("nsk,nsk->ns", to_light, light_normals)
     cos_l = np.abs(cos_l) if two_sided else np.maximum(cos_l, 0.0)
     blocked = caster.occluded(
@@ -214,7 +219,7 @@ def _spot_source(lamp: SpotLight, elements, caster, points, eps) -> Source:
 
 
 def _area_source(lamp: AreaLight, elements, caster, points, eps, rng) -> Source:
-    n, s = points.shape[:2]
+    n, s = points[0].shape[:2]
     u, v = lamp.axes
     uv = stratified_unit_square(rng, n, s) * 2.0 - 1.0
     if lamp.shape in ("DISK", "ELLIPSE"):
@@ -239,7 +244,7 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng) -> Source | 
     em = np.nonzero((elements.object_id == oid) & np.any(elements.emission > 0, axis=1))[0]
     if not len(em):
         return None
-    n, s = points.shape[:2]
+    n, s = points[0].shape[:2]
     area = elements.area[em]
     total = float(area.sum())
     cdf = np.cumsum(area) / total
@@ -247,8 +252,9 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng) -> Source | 
     strata = (stratified_unit_square(rng, n, s)[..., 0]).reshape(-1)
     pick = em[np.minimum(np.searchsorted(cdf, strata), len(em) - 1)]
     bary_uv = rng.random((len(pick), 1, 2))
-    lpts = points_on_triangles(elements.tri[pick], bary_uv).reshape(n, s, 3)
-    normals = elements.normal[pick].reshape(n, s, 3)
+    lpts, lpiece = sample_elements(elements, pick, bary_uv)
+    lpts = lpts.reshape(n, s, 3)
+    normals = elements.piece_normal[lpiece].reshape(n, s, 3)
     g = _area_pairs(elements, caster, points, lpts, normals, eps, two_sided=True)  # (N, S)
     radiance = elements.emission[pick].reshape(n, s, 3)  # per unit strength
     # Cycles: emission strength S, colour c -> radiance c·S on both sides (light_units.emission_radiance).

@@ -1,12 +1,23 @@
-"""Meshing: the scene's triangles subdivided into radiosity elements.
+"""Meshing: the light mesh, made for light, independent of how finely the artist modelled.
 
-Each source triangle whose longest edge is L is split uniformly into k² similar triangles with
-k = ceil(L / max_element_size). Every element keeps its object, its source triangle and the barycentric
-coordinates of its corners in that triangle, so results can be interpolated back to the user's mesh
-corners (Gouraud, as the paper displays radiosity).
+The solution lives on *elements*; the artist's triangles are only where light is stopped and where
+values are read. Two steps, both sized by ``max_element_size`` s over the surface area:
 
-Also here: element adjacency (neighbours for the paper's P_avg) and the surface class of each element
-(horizontal when |n_z| >= cos 30°, else wall; per-object override).
+1. Large triangles are split along their longest edge (at its midpoint) until no edge is longer than
+   s: long, thin triangles are cut across their length, never into k² slivers. The results, and every
+   triangle that was small already, are the *pieces*: the true surface, triangle for triangle.
+2. Pieces are clustered into elements by object, material (reflectance and emission), normal
+   direction (24 bins of a cube map, about ±30°) and position (cells of side ``CELL_FRACTION``·s,
+   anchored at the object's bounding box), by the centre of each piece. A 31k-face Suzanne becomes a
+   few hundred elements; a single large quad becomes its bisection triangles.
+
+Rays are cast against the pieces (raycast.py), and a hit maps piece -> element through
+``piece_element``; the side hit is read from the piece's own normal, so a curved cluster is lit and
+seen with its true orientation. Sample points on an element (``sample_elements``) are stratified over
+the area of its pieces.
+
+Also here: element adjacency (neighbours for the paper's P_avg), the surface class of each element
+(horizontal when |n_z| >= cos 30°, else wall; per-object override) and interpolation to mesh corners.
 """
 
 from __future__ import annotations
@@ -22,32 +33,48 @@ from .scene import Scene
 HORIZONTAL_COS = np.cos(np.radians(30.0))
 CLASS_WALL, CLASS_HORIZONTAL, CLASS_EXCLUDED = 0, 1, 2
 WELD_TOLERANCE = 1e-6  # metres; element vertices closer than this are one vertex
+CELL_FRACTION = 0.5  # cluster cell side / max_element_size: elements of about s²/4, like a bisected square
+NORMAL_BINS = 2  # bins per cube-map face side and axis (6·2² = 24 direction bins)
 
 
 @dataclass
 class Elements:
-    """N elements (triangles) with their geometry and provenance."""
+    """N elements, each a set of pieces (true triangles of the scene), with their geometry and
+    provenance. Pieces are stored element by element: element e owns pieces
+    ``piece_start[e]:piece_start[e + 1]``."""
 
-    tri: np.ndarray  # (N, 3, 3) world positions
     area: np.ndarray  # (N,)
-    normal: np.ndarray  # (N, 3) unit, the source face's orientation
-    centroid: np.ndarray  # (N, 3)
+    normal: np.ndarray  # (N,) unit, area-weighted mean of its pieces' normals
+    centroid: np.ndarray  # (N, 3) area-weighted
     object_id: np.ndarray  # (N,) index into object_names
-    source_triangle: np.ndarray  # (N,) index into the object's triangles
-    barycentric: np.ndarray  # (N, 3, 3): element corner j = Σ_b barycentric[j, b] · source corner b
     reflectance: np.ndarray  # (N, 3)
     emission: np.ndarray  # (N, 3) radiance per side
     surface_class: np.ndarray  # (N,) CLASS_*
     object_names: list[str]
+    piece_tri: np.ndarray  # (P, 3, 3) world positions
+    piece_area: np.ndarray  # (P,)
+    piece_normal: np.ndarray  # (P, 3) unit, the source face's orientation
+    piece_element: np.ndarray  # (P,) element of each piece
+    piece_start: np.ndarray  # (N + 1,) first piece of each element
+    piece_source: np.ndarray  # (P,) index into the object's triangles
+    piece_barycentric: np.ndarray  # (P, 3, 3): piece corner j = Σ_b piece_barycentric[j, b] · source corner b
+    source_triangles: int = 0  # valid triangles of the scene
     dropped_faces: int = 0
 
     @property
     def count(self) -> int:
         return len(self.area)
 
+    @property
+    def piece_count(self) -> int:
+        return len(self.piece_area)
+
     def object_mask(self, names) -> np.ndarray:
         ids = [self.object_names.index(n) for n in names]
         return np.isin(self.object_id, ids)
+
+    def piece_object(self) -> np.ndarray:
+        return self.object_id[self.piece_element]
 
 
 def _triangle_geometry(tri: np.ndarray):
@@ -56,127 +83,208 @@ def _triangle_geometry(tri: np.ndarray):
     return cross, norm
 
 
-def subdivision_levels(tri: np.ndarray, max_element_size: float) -> np.ndarray:
-    edges = np.stack(
-        [np.linalg.norm(tri[:, (j + 1) % 3] - tri[:, j], axis=1) for j in range(3)], axis=1
+def bisect_long_triangles(tri: np.ndarray, max_edge: float):
+    """Split triangles (T, 3, 3) along their longest edge at its midpoint until no edge exceeds
+    ``max_edge``. Returns the pieces, their source triangle and the barycentric coordinates of their
+    corners in it. Winding (and so the normal) is kept."""
+    bary0 = np.broadcast_to(np.eye(3), (len(tri), 3, 3))
+    done_tri, done_bary, done_src = [], [], []
+    cur_tri, cur_bary, cur_src = tri, bary0, np.arange(len(tri))
+    limit = max_edge * (1 + 1e-9)
+    while len(cur_tri):
+        edges = np.linalg.norm(cur_tri[:, [1, 2, 0]] - cur_tri, axis=2)  # edge j: corner j -> j+1
+        longest = edges.argmax(axis=1)
+        big = edges[np.arange(len(edges)), longest] > limit
+        done_tri.append(cur_tri[~big])
+        done_bary.append(cur_bary[~big])
+        done_src.append(cur_src[~big])
+        if not big.any():
+            break
+        j = longest[big]
+        order = np.stack([j, (j + 1) % 3, (j + 2) % 3], axis=1)  # longest edge first: a -> b, c opposite
+        rows = np.nonzero(big)[0][:, None]
+        t, b = cur_tri[rows, order], cur_bary[rows, order]
+        mt, mb = 0.5 * (t[:, 0] + t[:, 1]), 0.5 * (b[:, 0] + b[:, 1])
+        cur_tri = np.concatenate([np.stack([t[:, 0], mt, t[:, 2]], 1), np.stack([mt, t[:, 1], t[:, 2]], 1)])
+        cur_bary = np.concatenate([np.stack([b[:, 0], mb, b[:, 2]], 1), np.stack([mb, b[:, 1], b[:, 2]], 1)])
+        cur_src = np.concatenate([cur_src[big], cur_src[big]])
+    return np.concatenate(done_tri), np.concatenate(done_bary), np.concatenate(done_src)
+
+
+def normal_bins(normal: np.ndarray) -> np.ndarray:
+    """Cube-map direction bin (0..24) of unit normals: dominant axis and sign, then NORMAL_BINS² cells
+    of the other two components on that face."""
+    axis = np.abs(normal).argmax(axis=1)
+    rows = np.arange(len(normal))
+    major = normal[rows, axis]
+    face = 2 * axis + (major < 0)
+    others = np.stack([normal[rows, (axis + 1) % 3], normal[rows, (axis + 2) % 3]], axis=1)
+    uv = others / np.maximum(np.abs(major), 1e-12)[:, None]  # in [-1, 1]
+    cell = np.clip(np.floor((uv + 1) / 2 * NORMAL_BINS), 0, NORMAL_BINS - 1).astype(np.int64)
+    return face * NORMAL_BINS * NORMAL_BINS + cell[:, 0] * NORMAL_BINS + cell[:, 1]
+
+
+def _empty_elements(names, dropped, triangles=0) -> Elements:
+    z3 = np.zeros((0, 3))
+    zi = np.zeros(0, np.int64)
+    return Elements(
+        area=np.zeros(0), normal=z3, centroid=z3, object_id=zi, reflectance=z3, emission=z3,
+        surface_class=zi, object_names=names, piece_tri=np.zeros((0, 3, 3)), piece_area=np.zeros(0),
+        piece_normal=z3, piece_element=zi, piece_start=np.zeros(1, np.int64), piece_source=zi,
+        piece_barycentric=np.zeros((0, 3, 3)), source_triangles=triangles, dropped_faces=dropped,
     )
-    return np.maximum(1, np.ceil(edges.max(axis=1) / max_element_size - 1e-9)).astype(np.int64)
 
 
-def _subdivision_template(k: int) -> np.ndarray:
-    """(k², 3, 3) barycentric coordinates of the corners of the k² sub-triangles of a triangle."""
-    out = []
-    for i in range(k):
-        for j in range(k - i):
-            # upward triangle
-            a = (i, j)
-            b = (i + 1, j)
-            c = (i, j + 1)
-            out.append((a, b, c))
-            if j < k - i - 1:
-                out.append(((i + 1, j), (i + 1, j + 1), (i, j + 1)))
-    ij = np.asarray(out, dtype=np.float64)  # (k², 3, 2): grid steps along edges 0->1 and 0->2
-    bary = np.empty((len(out), 3, 3))
-    bary[..., 1] = ij[..., 0] / k
-    bary[..., 2] = ij[..., 1] / k
-    bary[..., 0] = 1.0 - bary[..., 1] - bary[..., 2]
-    return bary
-
-
-def estimate_elements(scene: Scene, max_element_size: float) -> int:
-    total = 0
-    for m in scene.meshes:
-        tri = m.triangle_points()
-        if len(tri):
-            good = np.all(np.isfinite(tri), axis=(1, 2))
-            total += int(np.sum(subdivision_levels(tri[good], max_element_size) ** 2))
-    return total
+def _object_pieces(oid: int, m, max_element_size: float):
+    """One object's valid triangles as pieces with their cluster keys; None if it has none."""
+    tri = m.triangle_points()
+    if not len(tri):
+        return None, 0, 0
+    _, norm = _triangle_geometry(tri)
+    good = np.all(np.isfinite(tri), axis=(1, 2)) & np.isfinite(norm) & (norm > 1e-12)
+    good &= np.all(np.isfinite(m.reflectance), axis=1) & np.all(np.isfinite(m.emission), axis=1)
+    dropped = int(np.sum(~good))
+    idx = np.nonzero(good)[0]
+    if not len(idx):
+        return None, dropped, 0
+    material = np.unique(np.hstack([m.reflectance[idx], m.emission[idx]]), axis=0, return_inverse=True)[1]
+    material = np.asarray(material).reshape(-1)
+    ptri, pbary, local = bisect_long_triangles(tri[idx], max_element_size)
+    cross, norm = _triangle_geometry(ptri)
+    keep = norm > 1e-14
+    ptri, pbary, local, cross, norm = ptri[keep], pbary[keep], local[keep], cross[keep], norm[keep]
+    normal = cross / norm[:, None]
+    centre = ptri.mean(axis=1)
+    cell_size = CELL_FRACTION * max_element_size
+    cell = np.floor((centre - tri[idx].reshape(-1, 3).min(axis=0)) / cell_size).astype(np.int64)
+    key = np.column_stack([np.full(len(ptri), oid), material[local], normal_bins(normal), cell])
+    return dict(tri=ptri, bary=pbary, source=idx[local], area=0.5 * norm, normal=normal, key=key), dropped, len(idx)
 
 
 def build_elements(scene: Scene, max_element_size: float) -> Elements:
-    """The elements of a scene (the element limit is checked by the caller, with ``estimate_elements``,
-    before anything is built)."""
+    """The light mesh of a scene (the element limit is checked by the caller, before the expensive
+    steps)."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
-
     names = [m.name for m in scene.meshes]
-    parts = []
-    dropped = 0
+    parts, dropped, triangles = [], 0, 0
     for oid, m in enumerate(scene.meshes):
+        part, d, t = _object_pieces(oid, m, max_element_size)
+        dropped += d
+        triangles += t
+        if part is not None:
+            parts.append(part)
+    if not parts:
+        return _empty_elements(names, dropped, triangles)
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    del parts
+    _, inverse = np.unique(cat["key"], axis=0, return_inverse=True)
+    inverse = np.asarray(inverse).reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    piece_element = inverse[order]
+    n = int(piece_element[-1]) + 1
+    piece_start = np.searchsorted(piece_element, np.arange(n + 1))
+    piece_tri, piece_area, piece_normal = cat["tri"][order], cat["area"][order], cat["normal"][order]
+    first = piece_start[:-1]
+    object_id = cat["key"][order[first], 0]
+    area = np.bincount(piece_element, piece_area, minlength=n)
+    weighted = piece_normal * piece_area[:, None]
+    normal = np.stack([np.bincount(piece_element, weighted[:, c], minlength=n) for c in range(3)], axis=1)
+    length = np.linalg.norm(normal, axis=1)
+    normal = np.where(length[:, None] > 1e-12 * area[:, None], normal, piece_normal[first])
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    centre = piece_tri.mean(axis=1) * piece_area[:, None]
+    centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
+    source = cat["source"][order]
+    reflectance = _per_element(scene, object_id, source[first], "reflectance")
+    emission = _per_element(scene, object_id, source[first], "emission")
+    surface_class = np.where(np.abs(normal[:, 2]) >= HORIZONTAL_COS, CLASS_HORIZONTAL, CLASS_WALL)
+    override = np.array([m.surface_class for m in scene.meshes], dtype=object)[object_id]
+    surface_class[override == "wall"] = CLASS_WALL
+    surface_class[override == "horizontal"] = CLASS_HORIZONTAL
+    surface_class[override == "excluded"] = CLASS_EXCLUDED
+    return Elements(
+        area=area, normal=normal, centroid=centroid, object_id=object_id.astype(np.int64),
+        reflectance=np.clip(reflectance, 0.0, 1.0), emission=np.maximum(emission, 0.0),
+        surface_class=surface_class.astype(np.int64), object_names=names,
+        piece_tri=piece_tri, piece_area=piece_area, piece_normal=piece_normal, piece_element=piece_element,
+        piece_start=piece_start, piece_source=source, piece_barycentric=cat["bary"][order],
+        source_triangles=triangles, dropped_faces=dropped,
+    )
+
+
+def _per_element(scene: Scene, object_id: np.ndarray, source: np.ndarray, field: str) -> np.ndarray:
+    """Per element (N, 3): the per-triangle ``field`` of its first piece's source triangle (uniform
+    within an element: clusters never mix materials)."""
+    out = np.zeros((len(object_id), 3))
+    for oid in np.unique(object_id):
+        sel = object_id == oid
+        out[sel] = getattr(scene.meshes[oid], field)[source[sel]]
+    return out
+
+
+def estimate_elements(scene: Scene, max_element_size: float) -> int:
+    """Element count of the light mesh, estimated without building it (linear in the triangles): the
+    clusters of the triangles no longer than ``max_element_size`` s, plus for each longer triangle the
+    pieces its bisection makes (about max(L/s, 4·area/s²)). Exact for scenes of small triangles; for
+    large triangles it counts pieces that may still share a cell (an upper estimate)."""
+    s = float(max_element_size)
+    total = 0
+    for m in scene.meshes:
         tri = m.triangle_points()
         if not len(tri):
             continue
         cross, norm = _triangle_geometry(tri)
         good = np.all(np.isfinite(tri), axis=(1, 2)) & np.isfinite(norm) & (norm > 1e-12)
-        good &= np.all(np.isfinite(m.reflectance), axis=1) & np.all(np.isfinite(m.emission), axis=1)
-        dropped += int(np.sum(~good))
-        idx = np.nonzero(good)[0]
-        if not len(idx):
-            continue
-        levels = subdivision_levels(tri[idx], max_element_size)
-        for k in np.unique(levels):
-            sel = idx[levels == k]
-            tmpl = _subdivision_template(int(k))  # (s, 3, 3)
-            sub = np.einsum("sjb,tbd->tsjd", tmpl, tri[sel])  # (t, s, 3, 3)
-            s_count = len(tmpl)
-            parts.append(
-                dict(
-                    tri=sub.reshape(-1, 3, 3),
-                    normal=np.repeat(cross[sel] / norm[sel, None], s_count, axis=0),
-                    object_id=np.full(len(sel) * s_count, oid),
-                    source_triangle=np.repeat(sel, s_count),
-                    barycentric=np.broadcast_to(tmpl, (len(sel), s_count, 3, 3)).reshape(-1, 3, 3),
-                    reflectance=np.repeat(m.reflectance[sel], s_count, axis=0),
-                    emission=np.repeat(m.emission[sel], s_count, axis=0),
-                    override=m.surface_class,
-                )
-            )
-    if not parts:
-        tri = np.zeros((0, 3, 3))
-        return Elements(
-            tri=tri, area=np.zeros(0), normal=np.zeros((0, 3)), centroid=np.zeros((0, 3)),
-            object_id=np.zeros(0, np.int64), source_triangle=np.zeros(0, np.int64),
-            barycentric=np.zeros((0, 3, 3)), reflectance=np.zeros((0, 3)), emission=np.zeros((0, 3)),
-            surface_class=np.zeros(0, np.int64), object_names=names, dropped_faces=dropped,
-        )
-    cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0] if key != "override"}
-    tri = cat["tri"]
-    _, norm = _triangle_geometry(tri)
-    normal = cat["normal"]
-    surface_class = np.where(np.abs(normal[:, 2]) >= HORIZONTAL_COS, CLASS_HORIZONTAL, CLASS_WALL)
-    overrides = np.concatenate([np.full(len(p["tri"]), p["override"], dtype=object) for p in parts])
-    surface_class[overrides == "wall"] = CLASS_WALL
-    surface_class[overrides == "horizontal"] = CLASS_HORIZONTAL
-    surface_class[overrides == "excluded"] = CLASS_EXCLUDED
-    return Elements(
-        tri=tri,
-        area=0.5 * norm,
-        normal=normal,
-        centroid=tri.mean(axis=1),
-        object_id=cat["object_id"].astype(np.int64),
-        source_triangle=cat["source_triangle"].astype(np.int64),
-        barycentric=cat["barycentric"],
-        reflectance=np.clip(cat["reflectance"], 0.0, 1.0),
-        emission=np.maximum(cat["emission"], 0.0),
-        surface_class=surface_class.astype(np.int64),
-        object_names=names,
-        dropped_faces=dropped,
-    )
+        tri, cross, norm = tri[good], cross[good], norm[good]
+        longest = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(axis=1)
+        large = longest > s * (1 + 1e-9)
+        total += int(np.sum(np.maximum(np.ceil(longest[large] / s), np.ceil(2 * norm[large] / (s * s)))))
+        small = ~large
+        if small.any():
+            material = np.unique(np.hstack([m.reflectance[good][small], m.emission[good][small]]), axis=0,
+                                 return_inverse=True)[1]
+            centre = tri[small].mean(axis=1)
+            cell = np.floor((centre - tri.reshape(-1, 3).min(axis=0)) / (CELL_FRACTION * s)).astype(np.int64)
+            key = np.column_stack([np.asarray(material).reshape(-1), normal_bins(cross[small] / norm[small, None]),
+                                   cell])
+            total += len(np.unique(key, axis=0))
+    return total
+
+
+def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray):
+    """Uniform points on elements ``elem`` (M,) from unit-square samples ``uv`` (M, S, 2), stratified
+    over the area of each element's pieces: u picks the piece (by area) and, rescaled within it, the
+    point, so a stratified pattern stays stratified. Returns points (M, S, 3) and pieces (M, S)."""
+    el = elements
+    cum = np.cumsum(el.piece_area)
+    before = np.concatenate([[0.0], cum])[el.piece_start[elem]]
+    target = before[:, None] + uv[..., 0] * el.area[elem][:, None]
+    piece = np.searchsorted(cum, target, side="right")
+    piece = np.clip(piece, el.piece_start[elem][:, None], el.piece_start[elem + 1][:, None] - 1)
+    a = el.piece_area[piece]
+    u = np.clip((target - (cum[piece] - a)) / a, 0.0, 1.0 - 1e-7)
+    su = np.sqrt(u)[..., None]
+    v = uv[..., 1:2]
+    t = el.piece_tri[piece]  # (M, S, 3, 3)
+    points = (1.0 - su) * t[..., 0, :] + su * (1.0 - v) * t[..., 1, :] + su * v * t[..., 2, :]
+    return points, piece
 
 
 def _weld(elements: Elements) -> tuple[np.ndarray, np.ndarray]:
-    """Welded element vertices: the sorted unique (object id, quantized position) keys and, per element
-    corner, its index among them (N, 3). Vertices of different objects stay apart."""
-    q = np.round(elements.tri.reshape(-1, 3) / WELD_TOLERANCE).astype(np.int64)
-    key = np.column_stack([np.repeat(elements.object_id, 3), q])
+    """Welded piece vertices: the sorted unique (object id, quantized position) keys and, per piece
+    corner, its index among them (P, 3). Vertices of different objects stay apart."""
+    q = np.round(elements.piece_tri.reshape(-1, 3) / WELD_TOLERANCE).astype(np.int64)
+    key = np.column_stack([np.repeat(elements.piece_object(), 3), q])
     uniq, inverse = np.unique(key, axis=0, return_inverse=True)
-    return uniq, inverse.reshape(-1, 3)
+    return uniq, np.asarray(inverse).reshape(-1, 3)
 
 
-def _incidence(welded: np.ndarray, vertex_count: int) -> sp.csr_matrix:
-    """Binary (vertices × N) matrix: 1 where an element has the vertex as a corner."""
-    n = len(welded)
-    inc = sp.csr_matrix((np.ones(3 * n), (welded.reshape(-1), np.repeat(np.arange(n), 3))), shape=(vertex_count, n))
+def _incidence(elements: Elements, welded: np.ndarray, vertex_count: int) -> sp.csr_matrix:
+    """Binary (vertices × N) matrix: 1 where an element has the vertex as a corner of one of its pieces."""
+    p = len(welded)
+    inc = sp.csr_matrix((np.ones(3 * p), (welded.reshape(-1), np.repeat(elements.piece_element, 3))),
+                        shape=(vertex_count, elements.count))
     inc.sum_duplicates()
     inc.data[:] = 1.0
     return inc
@@ -201,10 +309,8 @@ def adjacency(elements: Elements) -> sp.csr_matrix:
     """Row-normalized, area-weighted neighbour averaging matrix W: (W @ x)_i is the mean of x over the
     elements sharing a vertex with element i (same object, i itself excluded). Rows of isolated
     elements are zero."""
-    n = elements.count
     uniq, welded = _weld(elements)
-    # (N × vertices), built row by row as here: the optimizer's path depends on this matrix to the last bit
-    inc = sp.csr_matrix((np.ones(3 * n), (np.repeat(np.arange(n), 3), welded.reshape(-1))), shape=(n, len(uniq)))
+    inc = _incidence(elements, welded, len(uniq)).T.tocsr()  # (N × vertices)
     touch = (inc @ inc.T).tocsr()
     touch.setdiag(0)
     touch.eliminate_zeros()
@@ -225,24 +331,30 @@ def corner_interpolation(
     if n == 0:
         return {m.name: sp.csr_matrix((len(m.corner_vertex), 0)) for m in scene.meshes}
     uniq, welded = _weld(elements)
-    inc = _incidence(welded, len(uniq))
+    inc = _incidence(elements, welded, len(uniq))
     result: dict[str, sp.csr_matrix] = {}
     for oid, m in enumerate(scene.meshes):
         ncorner = len(m.corner_vertex)
         if ncorner == 0 or len(m.triangles) == 0:
             result[m.name] = sp.csr_matrix((ncorner, n))
             continue
-        # corner -> one triangle containing it, for its normal
-        tri_of_corner = np.full(ncorner, -1, dtype=np.int64)
-        tri_of_corner[m.triangles.reshape(-1)] = np.repeat(np.arange(len(m.triangles)), 3)
-        cross, norm = _triangle_geometry(m.triangle_points())
-        tn = np.divide(cross, norm[:, None], out=np.zeros_like(cross), where=norm[:, None] > 0)
-        # locate each corner's welded vertex among the element vertices (same key as _weld)
+        tri_of_corner, tn = corner_triangle_normals(m)
+        # locate each corner's welded vertex among the piece vertices (same key as _weld)
         cq = np.round(m.vertices[m.corner_vertex] / WELD_TOLERANCE).astype(np.int64)
         vertex = _match_rows(uniq, np.column_stack([np.full(ncorner, oid), cq]))
         vertex[tri_of_corner < 0] = -1
         result[m.name] = _gouraud(elements, inc, vertex, tn[tri_of_corner], smooth_cos)
     return result
+
+
+def corner_triangle_normals(m) -> tuple[np.ndarray, np.ndarray]:
+    """For a mesh object: one triangle containing each corner (-1: none) and every triangle's unit
+    normal (zero for degenerate triangles)."""
+    tri_of_corner = np.full(len(m.corner_vertex), -1, dtype=np.int64)
+    tri_of_corner[m.triangles.reshape(-1)] = np.repeat(np.arange(len(m.triangles)), 3)
+    cross, norm = _triangle_geometry(m.triangle_points())
+    tn = np.divide(cross, norm[:, None], out=np.zeros_like(cross), where=norm[:, None] > 0)
+    return tri_of_corner, tn
 
 
 def _match_rows(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -257,12 +369,12 @@ def _match_rows(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return np.where(t[idx] == r, idx, -1)
 
 
-def element_corner_interpolation(elements: Elements, smooth_cos: float = np.cos(np.radians(45))) -> sp.csr_matrix:
-    """Sparse (3N × N) matrix giving each element corner (row 3e + j) the Gouraud value at that point:
-    the area-weighted mean over the elements of the same object that share the vertex and face within
-    45° of element e. Used for element-resolution result meshes and pictures."""
+def piece_corner_interpolation(elements: Elements, smooth_cos: float = np.cos(np.radians(45))) -> sp.csr_matrix:
+    """Sparse (3P × N) matrix giving each piece corner (row 3p + j) the Gouraud value at that point:
+    the area-weighted mean over the elements of the same object that touch the vertex and face within
+    45° of the piece. Used for result meshes and pictures (drawn as the pieces)."""
     if elements.count == 0:
         return sp.csr_matrix((0, 0))
     uniq, welded = _weld(elements)
-    return _gouraud(elements, _incidence(welded, len(uniq)), welded.reshape(-1),
-                    np.repeat(elements.normal, 3, axis=0), smooth_cos)
+    return _gouraud(elements, _incidence(elements, welded, len(uniq)), welded.reshape(-1),
+                    np.repeat(elements.piece_normal, 3, axis=0), smooth_cos)

@@ -93,13 +93,9 @@ class RadiosityModel:
         s = self.settings
         t0 = time.perf_counter()
         estimate = estimate_elements(scene, s.max_element_size) if np.isfinite(s.max_element_size) else 0
-        if estimate > s.max_elements:
-            raise LimitError(
-                f"the scene would need about {estimate:,} elements (~{estimated_memory_gb(estimate, s):.1f} GB) at "
-                f"max_element_size {s.max_element_size:g} m, more than settings.max_elements "
-                f"({s.max_elements:,}); raise max_elements or max_element_size"
-            )
+        self._check_limit(estimate, "about ")
         self.elements: Elements = build_elements(scene, s.max_element_size)
+        self._check_limit(self.elements.count, "")
         if self.elements.dropped_faces:
             self.warnings.append(
                 f"{self.elements.dropped_faces} degenerate faces (zero area or NaN) were ignored"
@@ -108,7 +104,7 @@ class RadiosityModel:
         self.seconds["meshing"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        self.caster = RayCaster(self.elements.tri, threads=s.threads) if n else None
+        self.caster = RayCaster(self.elements.piece_tri, threads=s.threads) if n else None
         eps = ray_offset(self.elements)
         F_full = (
             form_factors(self.elements, self.caster, s.rays_per_side, seed=s.seed,
@@ -163,6 +159,15 @@ class RadiosityModel:
         self._adjacency = None
         self._visible = None  # element indices with a visible side, and those sides (element_values)
         self._visible_side = None
+
+    def _check_limit(self, elements: int, about: str) -> None:
+        s = self.settings
+        if elements > s.max_elements:
+            raise LimitError(
+                f"the scene would need {about}{elements:,} elements (~{estimated_memory_gb(elements, s):.1f} GB) at "
+                f"max_element_size {s.max_element_size:g} m, more than settings.max_elements "
+                f"({s.max_elements:,}); raise max_elements or max_element_size"
+            )
 
     # ---- per-side arrays ----
     @property

@@ -1,0 +1,116 @@
+"""The light mesh (meshing.py): elements sized by area, independent of how finely a mesh is cut."""
+
+import numpy as np
+import pytest
+
+from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine.meshing import bisect_long_triangles, build_elements, estimate_elements
+from radioptimization_addon.engine.photometry import luminance
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
+from radioptimization_addon.engine.scene import MeshObject, PointLight, Scene, SpotLight
+
+ROOM = (4.0, 3.0, 2.6)
+DESK = ((1.2, 1.0, 0.0), (2.8, 1.8, 0.75))
+
+
+def cut_box(name, lo, hi, cuts, reflectance):
+    """An axis-aligned box whose six faces are each cut into a grid of about ``cuts`` cm-sized quads
+    (``cuts`` quads per metre), outward normals: the same shape as shapes.box, many more faces."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    verts, polys = [], []
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    faces = [  # origin, u edge, v edge (u × v points outward)
+        ((x0, y0, z0), (0, y1 - y0, 0), (x1 - x0, 0, 0)),
+        ((x0, y0, z1), (x1 - x0, 0, 0), (0, y1 - y0, 0)),
+        ((x0, y0, z0), (x1 - x0, 0, 0), (0, 0, z1 - z0)),
+        ((x1, y0, z0), (0, y1 - y0, 0), (0, 0, z1 - z0)),
+        ((x1, y1, z0), (x0 - x1, 0, 0), (0, 0, z1 - z0)),
+        ((x0, y1, z0), (0, y0 - y1, 0), (0, 0, z1 - z0)),
+    ]
+    for origin, u, v in faces:
+        o, u, v = (np.asarray(a, float) for a in (origin, u, v))
+        nu = max(1, int(round(np.linalg.norm(u) * cuts)))
+        nv = max(1, int(round(np.linalg.norm(v) * cuts)))
+        base = len(verts)
+        for j in range(nv + 1):
+            for i in range(nu + 1):
+                verts.append(o + u * i / nu + v * j / nv)
+        for j in range(nv):
+            for i in range(nu):
+                a = base + j * (nu + 1) + i
+                polys.append([a, a + 1, a + nu + 2, a + nu + 1])
+    return MeshObject.from_polygons(name, np.array(verts), polys, reflectance)
+
+
+def office(desk: MeshObject) -> Scene:
+    walls = shapes.room_walls(ROOM, 0.6)
+    walls[0].reflectance[:] = (0.4, 0.35, 0.3)
+    return Scene(
+        meshes=[*walls, desk],
+        point_lights=[PointLight("Lamp", (2.0, 1.4, 2.3), 150.0)],
+        spot_lights=[SpotLight("Spot", (0.5, 0.5, 2.4), (0.6, 0.4, -1.0), flux=80.0, exponent=6.0)],
+    )
+
+
+def stats(desk: MeshObject):
+    model = RadiosityModel(office(desk), Settings(max_element_size=0.25, rays_per_side=128))
+    return model, model.object_stats(model.solve())
+
+
+def test_bisection_splits_long_edges_only_and_keeps_the_surface():
+    tri = np.array([[[0, 0, 0], [2.0, 0, 0], [1.0, 0.05, 0]], [[0, 0, 1], [0.1, 0, 1], [0, 0.1, 1]]])
+    pieces, bary, src = bisect_long_triangles(tri, 0.25)
+    area = 0.5 * np.linalg.norm(np.cross(pieces[:, 1] - pieces[:, 0], pieces[:, 2] - pieces[:, 0]), axis=1)
+    assert np.bincount(src, area) == pytest.approx([0.05, 0.005])
+    edges = np.linalg.norm(pieces[:, [1, 2, 0]] - pieces, axis=2)
+    assert edges.max() <= 0.25 + 1e-12
+    # a 2 m sliver is cut across its length (k² subdivision made 64 slivers of it); small ones stay whole
+    assert np.sum(src == 0) < 64 and np.sum(src == 1) == 1
+    # barycentric coordinates reproduce the pieces from their source triangles
+    assert np.einsum("pjb,pbd->pjd", bary, tri[src]) == pytest.approx(pieces)
+
+
+def test_small_triangles_are_clustered_by_area_not_by_count():
+    coarse = build_elements(Scene(meshes=[shapes.box("Desk", *DESK, 0.5)]), 0.25)
+    fine = build_elements(Scene(meshes=[cut_box("Desk", *DESK, 50, 0.5)]), 0.25)
+    assert fine.source_triangles > 40 * coarse.source_triangles  # 9,000+ triangles against 12
+    assert fine.count < 1.5 * coarse.count
+    assert fine.area.sum() == pytest.approx(coarse.area.sum())
+    # element size follows max_element_size over the area: about s²/4 per element
+    assert np.median(fine.area) == pytest.approx(0.25**2 / 4, rel=0.5)
+    assert estimate_elements(Scene(meshes=[cut_box("Desk", *DESK, 50, 0.5)]), 0.25) == fine.count
+    # every piece belongs to an element of its own object, pieces stored element by element
+    assert np.all(np.diff(fine.piece_element) >= 0)
+    assert np.bincount(fine.piece_element, fine.piece_area) == pytest.approx(fine.area)
+
+
+def test_a_high_poly_sphere_becomes_a_few_hundred_elements():
+    # a UV sphere of radius 0.5 m with 32k triangles
+    nu, nv = 256, 64
+    th = np.linspace(0, np.pi, nv + 1)
+    ph = np.linspace(0, 2 * np.pi, nu, endpoint=False)
+    verts = np.array([[0.5 * np.sin(t) * np.cos(p), 0.5 * np.sin(t) * np.sin(p), 0.5 * np.cos(t)]
+                      for t in th for p in ph])
+    polys = [[j * nu + i, (j + 1) * nu + i, (j + 1) * nu + (i + 1) % nu, j * nu + (i + 1) % nu]
+             for j in range(nv) for i in range(nu)]
+    sphere = MeshObject.from_polygons("Sphere", verts, polys, 0.5)
+    el = build_elements(Scene(meshes=[sphere]), 0.25)
+    assert len(sphere.triangles) > 30_000
+    assert 100 < el.count < 600, el.count
+
+
+def test_cutting_a_desk_into_many_faces_moves_no_object_figure_by_more_than_1_percent():
+    coarse_model, coarse = stats(shapes.box("Desk", *DESK, (0.5, 0.35, 0.2)))
+    fine_model, fine = stats(cut_box("Desk", *DESK, 40, (0.5, 0.35, 0.2)))
+    assert fine_model.elements.source_triangles > 50 * coarse_model.elements.source_triangles
+    moved = {}
+    for name, c in coarse.items():
+        f = fine[name]
+        moved[name] = max(
+            abs(f.area_m2 / c.area_m2 - 1),
+            abs(f.illuminance_avg_lx / c.illuminance_avg_lx - 1),
+            abs(luminance(f.radiosity_avg) / luminance(c.radiosity_avg) - 1),
+            abs(f.luminance_avg_cd_m2 / c.luminance_avg_cd_m2 - 1),
+        )
+    assert max(moved.values()) < 0.01, moved
