@@ -55,6 +55,7 @@ class Source:
     direction: np.ndarray | None = None  # spots
     exponent: float = 1.0  # cos^n spots
     emitter_elements: np.ndarray | None = None  # emissive meshes
+    emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
 
@@ -112,34 +113,6 @@ def _point_geometry(elements: Elements, caster: RayCaster, points, eps: float, l
         direction=(-to_light[element, sample]).astype(np.float32), g=np.abs(gs),
         side=np.where(gs > 0, element, n + element), sides=2 * n, samples=samples,
     )
-
-
-def _area_pairs(
-    elements: Elements, caster: RayCaster, points: np.ndarray, light_pts: np.ndarray, light_normals,
-    eps: float, two_sided: bool,
-):
-    """Direct transfer between element sample points (N, S, 3) and paired emitter points (N, S, 3):
-    returns per-pair (cos_l/r², signed receiver cos, visibility) for one- or two-sided emitters."""
-    points, normals = points
-    side = np.sign(np.einsum("nsk,nsk->ns", light_pts - points, normals))
-    origin = points + side[..., None] * normals * eps  # as in _point_geometry
-    v = light_pts - origin  # receiver -> light
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    to_light = v / r[..., None]
-    cos_r = np.einsum("nsk,nsk->ns", to_light, normals)
-    cos_l = -np.einsum("nsk,nsk->ns", to_light, light_normals)
-    cos_l = np.abs(cos_l) if two_sided else np.maximum(cos_l, 0.0)
-    blocked = caster.occluded(
-        origin.reshape(-1, 3), to_light.reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1)
-    ).reshape(r.shape)
-    g = np.where(blocked | (r < 10 * eps), 0.0, cos_l * cos_r / (r * r))
-    return g
-
-
-def _split_sides(g_signed: np.ndarray, weight=1.0) -> np.ndarray:
-    """Mean over samples of weight·g, front (g > 0) and back (g < 0) -> (2N,)."""
-    return np.concatenate([np.mean(weight * np.maximum(g_signed, 0), axis=1),
-                           np.mean(weight * np.maximum(-g_signed, 0), axis=1)])
 
 
 def build_sources(
@@ -218,25 +191,189 @@ def _spot_source(lamp: SpotLight, elements, caster, points, eps) -> Source:
     return src
 
 
-def _area_source(lamp: AreaLight, elements, caster, points, eps, rng) -> Source:
-    n, s = points[0].shape[:2]
+# ---- area and emissive sources: the unoccluded integral in closed form, visibility by shadow rays ----
+
+PLANE_TOLERANCE = 1e-2  # × the ray offset: a triangle this close to a receiver's plane lies in it
+ANALYTIC_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter triangle) pairs evaluated at once (~40 MB)
+DIRECT_PAIRS_PER_CHUNK = 1 << 18  # (point, emitter point) pairs per chunk of an area source
+NEAR_RADII = 3.0  # closed form within this many emitter radii of its centre
+ANALYTIC_POINTS = 8  # points per element where the closed form is evaluated
+
+
+def _clip_above(rel: np.ndarray, normals: np.ndarray, tolerance: float):
+    """Triangles ``rel`` (M, T, 3, 3), given relative to receiver points, clipped to the half-space
+    above each receiver's plane (n·x > tolerance): a closed polygon of 6 slots (M, T, 6, 3), with
+    repeated vertices where it has fewer (zero-length edges add nothing)."""
+    d = np.einsum("mtjk,mk->mtj", rel, normals)
+    inside = d > tolerance
+    nxt = [1, 2, 0]
+    dn = d[..., nxt]
+    cross = inside != inside[..., nxt]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(cross, (tolerance - d) / (dn - d), 0.0)
+    hit = rel + t[..., None] * (rel[..., nxt, :] - rel)
+    slots = np.stack([rel[..., 0, :], hit[..., 0, :], rel[..., 1, :], hit[..., 1, :], rel[..., 2, :], hit[..., 2, :]],
+                     axis=-2)
+    valid = np.stack([inside[..., 0], cross[..., 0], inside[..., 1], cross[..., 1], inside[..., 2], cross[..., 2]],
+                     axis=-1)
+    # forward-fill invalid slots with the previous valid one (cyclically; two rounds reach every slot)
+    for _ in range(2):
+        for k in range(6):
+            prev = (k - 1) % 6
+            take = ~valid[..., k] & valid[..., prev]
+            slots[..., k, :] = np.where(take[..., None], slots[..., prev, :], slots[..., k, :])
+            valid[..., k] |= take
+    return slots, valid.any(axis=-1)
+
+
+def polygon_factor(points: np.ndarray, normals: np.ndarray, tris: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
+    """∫ cos θ_r cos θ_e / r² dA over each emitter triangle as seen from each receiver point (M, T), for
+    the receiver side its normal points to, unoccluded, in closed form (Lambert: Σ_edges β_i n·γ̂_i,
+    the triangle clipped to the receiver's hemisphere, ``tolerance`` metres above its plane: a triangle
+    in the receiver's own plane sends nothing). Orientation-free (both sides of the emitter)."""
+    m, t = len(points), len(tris)
+    out = np.zeros((m, t))
+    rows = max(1, ANALYTIC_PAIRS_PER_CHUNK // max(t, 1))
+    for a in range(0, m, rows):
+        b = min(a + rows, m)
+        rel = tris[None, :, :, :] - points[a:b, None, None, :]  # (M, T, 3, 3)
+        poly, any_above = _clip_above(rel, normals[a:b], tolerance)
+        nxt = np.roll(poly, -1, axis=-2)
+        c = np.cross(poly, nxt)
+        cn = np.linalg.norm(c, axis=-1)
+        dot = np.einsum("mtkd,mtkd->mtk", poly, nxt)
+        beta = np.arctan2(cn, dot)
+        proj = np.einsum("mtkd,md->mtk", c, normals[a:b]) / np.where(cn > 0, cn, 1.0)
+        out[a:b] = np.where(any_above, 0.5 * np.abs(np.sum(beta * proj, axis=-1)), 0.0)
+    return out
+
+
+@dataclass
+class Emitter:
+    """An area source as triangles: an area light (one-sided) or the emitting pieces of an emissive
+    mesh (two-sided), with its radiance per triangle per unit strength."""
+
+    tris: np.ndarray  # (T, 3, 3)
+    normals: np.ndarray  # (T, 3) unit
+    radiance: np.ndarray  # (T, 3) W/(m² sr) per unit strength
+    one_sided: bool
+
+    def __post_init__(self):
+        self.area = 0.5 * np.linalg.norm(np.cross(self.tris[:, 1] - self.tris[:, 0], self.tris[:, 2] - self.tris[:, 0]),
+                                         axis=1)
+        self.cdf = np.cumsum(self.area) / self.area.sum()
+        pts = self.tris.reshape(-1, 3)
+        self.center = 0.5 * (pts.min(0) + pts.max(0))
+        self.radius = float(np.linalg.norm(pts - self.center, axis=1).max())
+
+    def sample(self, u: np.ndarray, v: np.ndarray, w: np.ndarray):
+        """Points on the emitter, uniform by area, from uniform u (picks the triangle), v, w."""
+        t = np.minimum(np.searchsorted(self.cdf, u), len(self.cdf) - 1)
+        su = np.sqrt(v)[..., None]
+        tri = self.tris[t]
+        w = w[..., None]
+        return (1 - su) * tri[..., 0, :] + su * (1 - w) * tri[..., 1, :] + su * w * tri[..., 2, :], t
+
+
+def area_light_emitter(lamp: AreaLight, segments: int = 48) -> Emitter:
+    """A Blender area light as triangles: a rectangle's two, or a fan inscribed in the ellipse with its
+    radius scaled so the polygon's area is the ellipse's."""
     u, v = lamp.axes
-    uv = stratified_unit_square(rng, n, s) * 2.0 - 1.0
+    c = lamp.center
     if lamp.shape in ("DISK", "ELLIPSE"):
-        # concentric-free polar map of the square to the disk (uniform by area)
-        rad = np.sqrt((uv[..., 0] + 1) / 2)
-        phi = np.pi * (uv[..., 1] + 1)
-        uv = np.stack([rad * np.cos(phi), rad * np.sin(phi)], axis=-1)
-    lpts = lamp.center + uv[..., :1] * u + uv[..., 1:] * v
-    normals = np.broadcast_to(lamp.normal, lpts.shape)
-    g = _area_pairs(elements, caster, points, lpts, normals, eps, two_sided=False)
-    # Cycles: radiance c·P/(π·A), one-sided (light_units.area_light_radiance); E = L·A·⟨cos cos / r²⟩.
-    per_watt = light_units.area_light_radiance(1.0, lamp.area) * lamp.area
-    h = _split_sides(g) * per_watt
+        a = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+        scale = np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
+        ring = c + scale * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+        tris = np.stack([np.broadcast_to(c, ring.shape), ring, np.roll(ring, -1, axis=0)], axis=1)
+    else:
+        k = lamp.corners
+        tris = np.array([[k[0], k[1], k[2]], [k[0], k[2], k[3]]])
+    # Cycles: radiance c·P/(π·A), one-sided (light_units.area_light_radiance).
+    radiance = light_units.area_light_radiance(1.0, lamp.area) * lamp.color
+    normal = lamp.normal
+    return Emitter(tris, np.broadcast_to(normal, (len(tris), 3)).copy(),
+                   np.broadcast_to(radiance, (len(tris), 3)).copy(), one_sided=True)
+
+
+def emissive_mesh_emitter(elements: Elements, emitter_elements: np.ndarray) -> Emitter:
+    """The pieces of an emissive mesh's emitting elements; radiance per unit strength on both sides
+    (Cycles: emission strength S, colour c -> radiance c·S per side, light_units.emission_radiance)."""
+    pieces = np.concatenate([np.arange(elements.piece_start[e], elements.piece_start[e + 1]) for e in emitter_elements])
+    return Emitter(elements.piece_tri[pieces], elements.piece_normal[pieces],
+                   elements.emission[elements.piece_element[pieces]], one_sided=False)
+
+
+def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray, caster: RayCaster, eps: float,
+                       rng, analytic_points: int, same_point: bool = False) -> np.ndarray:
+    """Irradiance per unit strength (G, 2, 3) on the front (along the normals) and back of G groups of S
+    sample points (points, normals: (G, S, 3)), averaged over each group: an element's sample points,
+    or one sensor repeated S times (``same_point``).
+
+    Near the emitter (within NEAR_RADII of its radii) the unoccluded integral is taken in closed form
+    (``polygon_factor``, at the first ``analytic_points`` points of the group) and multiplied by the
+    visible fraction of the integrand that the S shadow rays to paired emitter points find: exact when
+    nothing is in the way, however close the point (a contact edge, 1 cm from a strip). Farther away the
+    paired points' estimate is used as it is (its integrand varies little there)."""
+    g, s = points.shape[:2]
+    out = np.zeros((g, 2, 3))
+    if g == 0:
+        return out
+    rows = max(1, DIRECT_PAIRS_PER_CHUNK // s)
+    for a in range(0, g, rows):
+        b = min(a + rows, g)
+        out[a:b] = _emitter_chunk(emitter, points[a:b], normals[a:b], caster, eps, rng, analytic_points, same_point)
+    return out
+
+
+def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, same_point):
+    g, s = points.shape[:2]
+    uv = stratified_unit_square(rng, g, s)
+    lpts, lt = emitter.sample(uv[..., 0].astype(np.float64), uv[..., 1].astype(np.float64), rng.random((g, s)))
+    side = np.sign(np.einsum("gsk,gsk->gs", lpts - points, normals))
+    origin = points + side[..., None] * normals * eps
+    v = lpts - origin
+    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
+    to_light = v / r[..., None]
+    cos_r = np.einsum("gsk,gsk->gs", to_light, normals)
+    cos_e = -np.einsum("gsk,gsk->gs", to_light, emitter.normals[lt])
+    cos_e = np.maximum(cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
+    blocked = caster.occluded(origin.reshape(-1, 3), to_light.reshape(-1, 3),
+                              np.maximum(r - 2 * eps, 0).reshape(-1)).reshape(r.shape)
+    w = cos_e * cos_r / (r * r)  # signed by the receiver's side
+    w = np.where(r < 10 * eps, 0.0, w)
+    lum = luminance(emitter.radiance[lt])
+    wl = w[..., None] * emitter.radiance[lt]
+    visible = ~blocked
+    total_area = float(emitter.area.sum())
+    out = np.zeros((g, 2, 3))
+    for k, sign in enumerate((1.0, -1.0)):
+        ws = np.maximum(sign * w, 0.0)
+        # the paired points' estimate: E = A · ⟨L cos cos / r² · V⟩
+        out[:, k] = total_area * np.mean(np.maximum(sign * wl, 0.0) * visible[..., None], axis=1)
+        ratio = np.divide((ws * lum * visible).sum(1), (ws * lum).sum(1), out=np.ones(g),
+                          where=(ws * lum).sum(1) > 0)
+        near = np.linalg.norm(points - emitter.center, axis=-1).min(axis=1) < NEAR_RADII * emitter.radius
+        if not near.any():
+            continue
+        na = 1 if same_point else min(s, analytic_points)
+        p = points[near, :na].reshape(-1, 3)
+        nrm = sign * normals[near, :na].reshape(-1, 3)
+        factor = polygon_factor(p, nrm, emitter.tris, PLANE_TOLERANCE * eps)  # (M, T)
+        if emitter.one_sided:
+            factor *= np.einsum("mtk,tk->mt", p[:, None, :] - emitter.tris[None, :, 0, :], emitter.normals) > 0
+        unoccluded = (factor @ emitter.radiance).reshape(-1, na, 3).mean(axis=1)
+        out[near, k] = unoccluded * ratio[near, None]
+    return out
+
+
+def _area_source(lamp: AreaLight, elements, caster, points, eps, rng) -> Source:
+    emitter = area_light_emitter(lamp)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS)
+    h = np.concatenate([h[:, 0], h[:, 1]])  # (2N, 3) per watt
     return Source(
         name=lamp.name, kind="area", strength=float(lamp.power), color=lamp.color.copy(),
-        unit=h[:, None] * lamp.color[None, :], reach=h > 0,
-        flux_per_strength=float(luminance(lamp.color)),
+        unit=h, reach=np.any(h > 0, axis=1), flux_per_strength=float(luminance(lamp.color)),
+        emitter=emitter,
     )
 
 
@@ -244,26 +381,13 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng) -> Source | 
     em = np.nonzero((elements.object_id == oid) & np.any(elements.emission > 0, axis=1))[0]
     if not len(em):
         return None
-    n, s = points[0].shape[:2]
-    area = elements.area[em]
-    total = float(area.sum())
-    cdf = np.cumsum(area) / total
-    # Stratified choice of emitter element (by area), then a uniform point on it.
-    strata = (stratified_unit_square(rng, n, s)[..., 0]).reshape(-1)
-    pick = em[np.minimum(np.searchsorted(cdf, strata), len(em) - 1)]
-    bary_uv = rng.random((len(pick), 1, 2))
-    lpts, lpiece = sample_elements(elements, pick, bary_uv)
-    lpts = lpts.reshape(n, s, 3)
-    normals = elements.piece_normal[lpiece].reshape(n, s, 3)
-    g = _area_pairs(elements, caster, points, lpts, normals, eps, two_sided=True)  # (N, S)
-    radiance = elements.emission[pick].reshape(n, s, 3)  # per unit strength
-    # Cycles: emission strength S, colour c -> radiance c·S on both sides (light_units.emission_radiance).
-    h = np.concatenate([np.mean(np.maximum(g, 0)[..., None] * radiance, axis=1),
-                        np.mean(np.maximum(-g, 0)[..., None] * radiance, axis=1)]) * total
+    emitter = emissive_mesh_emitter(elements, em)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS)
+    h = np.concatenate([h[:, 0], h[:, 1]])
     # Emitted flux per unit strength: radiance·π per side, both sides.
     flux = float(np.sum(luminance(elements.emission[em]) * elements.area[em]) * np.pi * 2.0)
     return Source(
         name=mesh.name, kind="emissive", strength=float(mesh.emission_strength),
         color=np.ones(3), unit=h, reach=np.any(h > 0, axis=1), emitter_elements=em,
-        flux_per_strength=flux,
+        flux_per_strength=flux, emitter=emitter,
     )

@@ -257,6 +257,7 @@ def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray):
     over the area of each element's pieces: u picks the piece (by area) and, rescaled within it, the
     point, so a stratified pattern stays stratified. Returns points (M, S, 3) and pieces (M, S)."""
     el = elements
+    uv = np.asarray(uv, dtype=np.float64)  # float32 weights would put points 1e-8 off their plane
     cum = np.cumsum(el.piece_area)
     before = np.concatenate([[0.0], cum])[el.piece_start[elem]]
     target = before[:, None] + uv[..., 0] * el.area[elem][:, None]

@@ -1,0 +1,60 @@
+"""Light next to emitters and at contact edges, against closed forms: element averages (the light
+mesh) and point values (sensors.py)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine.lights import polygon_factor
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
+from radioptimization_addon.engine.scene import AreaLight, Scene
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_form_factors import parallel_rectangles, perpendicular_rectangles  # noqa: E402  (the catalogue)
+
+
+def test_polygon_factor_matches_monte_carlo_integration_also_when_clipped():
+    rng = np.random.default_rng(0)
+    p, n = np.zeros(3), np.array([0.0, 0.0, 1.0])
+    for tri in (np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1.0]]),  # above the plane
+                np.array([[-1, 0, -0.5], [1, 0.3, 1], [0, 1, 0.5]]),  # crosses it: clipped
+                np.array([[0.2, 0, 0], [1, 0, 1], [0.2, 1, 0.0]])):  # an edge in the plane
+        u, v = rng.random(1_000_000), rng.random(1_000_000)
+        su = np.sqrt(u)
+        q = (1 - su)[:, None] * tri[0] + (su * (1 - v))[:, None] * tri[1] + (su * v)[:, None] * tri[2]
+        ne = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        area = 0.5 * np.linalg.norm(ne)
+        d = q - p
+        r = np.linalg.norm(d, axis=1)
+        d /= r[:, None]
+        mc = area * np.mean(np.maximum(d @ n, 0) * np.abs(d @ ne) / (2 * area) / r**2)
+        assert polygon_factor(p[None], n[None], tri[None])[0, 0] == pytest.approx(mc, rel=3e-3)
+
+
+def plates(emitting_wall_radiance=1.0):
+    floor = shapes.quad("Floor", [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], reflectance=0.0)  # normal +z
+    wall = shapes.quad("Wall", [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0]], reflectance=0.0,
+                       emission=emitting_wall_radiance)  # normal +y, emitting on both sides
+    return Scene(meshes=[floor, wall])
+
+
+@pytest.mark.parametrize("size", [0.25, 0.1])
+def test_perpendicular_plates_sharing_an_edge_average_within_1_percent(size):
+    """An emitting unit square standing on a black one: the floor's average irradiance is π L F."""
+    model = RadiosityModel(plates(), Settings(max_element_size=size))
+    got = model.object_stats(model.solve())["Floor"].irradiance_avg[0]
+    assert got == pytest.approx(np.pi * perpendicular_rectangles(1, 1, 1), rel=0.01)
+
+
+def test_area_light_over_a_floor_closed_form_average():
+    """A 1 m square area light 0.5 m over a 1 m square floor (directly opposed): E = P/A · F12."""
+    floor = shapes.quad("Floor", [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], reflectance=0.0)
+    lamp = AreaLight("Panel", [[0, 0, 0.5], [0, 1, 0.5], [1, 1, 0.5], [1, 0, 0.5]], power=100.0)
+    assert lamp.normal == pytest.approx([0, 0, -1])
+    model = RadiosityModel(Scene(meshes=[floor], area_lights=[lamp]), Settings(max_element_size=0.25))
+    got = model.object_stats(model.solve())["Floor"].irradiance_avg[0]
+    # radiance P/(πA), so E_avg = π L F = P F / A (reciprocity: A1 F12 = A2 F21, equal areas)
+    assert got == pytest.approx(100.0 * parallel_rectangles(1, 1, 0.5), rel=0.01)
