@@ -60,7 +60,6 @@ def form_factors(
         return sp.csr_matrix((0, 0), dtype=dtype)
     k = int(rays_per_side)
     piece_normal = elements.piece_normal.astype(np.float32)
-    piece_element = elements.piece_element
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)
     starts = list(range(0, ns, chunk))
@@ -79,29 +78,73 @@ def form_factors(
         dirs = cosine_directions(normals, stratified_unit_square(rng, m, k).reshape(-1, 1, 2)).reshape(-1, 3)
         origins = origins.reshape(-1, 3).astype(np.float32) + eps * normals
         del piece
-        prim, _ = caster.intersect(origins, dirs, threads=1)
-        hit = prim >= 0
-        row = np.repeat(np.arange(m, dtype=np.int64), k)[hit]
-        hit_piece = prim[hit]
-        hit_elem = piece_element[hit_piece]
-        facing = np.einsum("ij,ij->i", dirs[hit], piece_normal[hit_piece])
-        col = np.where(facing < 0, hit_elem, hit_elem + n)
-        keys, counts = np.unique(row * ns + col, return_counts=True)
-        return (
-            np.bincount(keys // ns, minlength=m),
-            (keys % ns).astype(np.int32),
-            (counts / k).astype(dtype),
-        )
+        return _tally_hits(elements, caster, origins, dirs, m, k, dtype)
 
-    results = [None] * len(starts)
+    return _assemble(caster, tally, len(starts), ns, progress)
+
+
+def _tally_hits(elements: Elements, caster: RayCaster, origins, dirs, m: int, k: int, dtype):
+    """Cast m·k rays (k per row) and count, per row, the fraction that first hits each element side:
+    piece hit -> its element, front side when the ray meets the piece against its normal. Returns the
+    row's non-zero count, the side indices and the fractions (CSR pieces)."""
+    n = elements.count
+    ns = 2 * n
+    prim, _ = caster.intersect(origins, dirs, threads=1)
+    hit = prim >= 0
+    row = np.repeat(np.arange(m, dtype=np.int64), k)[hit]
+    hit_piece = prim[hit]
+    hit_elem = elements.piece_element[hit_piece]
+    facing = np.einsum("ij,ij->i", dirs[hit], elements.piece_normal[hit_piece])
+    col = np.where(facing < 0, hit_elem, hit_elem + n)
+    keys, counts = np.unique(row * ns + col, return_counts=True)
+    return np.bincount(keys // ns, minlength=m), (keys % ns).astype(np.int32), (counts / k).astype(dtype)
+
+
+def _assemble(caster: RayCaster, tally, chunks: int, columns: int, progress) -> sp.csr_matrix:
+    """Run ``tally`` over chunk indices in a thread pool (in order: the result does not depend on
+    scheduling) and stack the rows into one CSR matrix."""
+    results = [None] * chunks
     with ThreadPoolExecutor(caster.threads) as pool:
-        for i, res in enumerate(pool.map(tally, range(len(starts)))):
+        for i, res in enumerate(pool.map(tally, range(chunks))):
             results[i] = res
             if progress is not None:
-                progress((i + 1) / len(starts))
+                progress((i + 1) / chunks)
     row_counts = np.concatenate([r[0] for r in results])
     indptr = np.concatenate([[0], np.cumsum(row_counts)])
     return sp.csr_matrix(
         (np.concatenate([r[2] for r in results]), np.concatenate([r[1] for r in results]), indptr),
-        shape=(ns, ns),
+        shape=(len(row_counts), columns),
     )
+
+
+def gather_matrix(
+    elements: Elements,
+    caster: RayCaster,
+    points: np.ndarray,
+    normals: np.ndarray,
+    rays: int = 128,
+    seed: int = 0,
+    progress=None,
+) -> sp.csr_matrix:
+    """(M × 2N) CSR matrix G: row m is the fraction of point m's cosine-weighted hemisphere (about its
+    unit normal) that sees each element side first, from ``rays`` stratified rays. G @ B is the
+    irradiance that radiosities B of the sides send to the points (final gathering)."""
+    m_total = len(points)
+    ns = 2 * elements.count
+    if m_total == 0 or elements.count == 0:
+        return sp.csr_matrix((m_total, ns))
+    k = int(rays)
+    eps = ray_offset(elements)
+    chunk = max(1, RAYS_PER_CHUNK // k)
+    starts = list(range(0, m_total, chunk))
+
+    def tally(index: int):
+        a = starts[index]
+        b = min(a + chunk, m_total)
+        rng = np.random.default_rng([seed, 1 << 20, index])
+        nrm = normals[a:b]
+        dirs = cosine_directions(nrm, stratified_unit_square(rng, b - a, k)).reshape(-1, 3)
+        origins = np.repeat(points[a:b] + eps * nrm, k, axis=0)
+        return _tally_hits(elements, caster, origins, dirs, b - a, k, np.float64)
+
+    return _assemble(caster, tally, len(starts), ns, progress)

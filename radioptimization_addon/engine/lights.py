@@ -88,8 +88,7 @@ def _sample_points(elements: Elements, samples: int, rng) -> tuple[np.ndarray, n
     return points, elements.piece_normal[piece]
 
 
-def _point_geometry(elements: Elements, caster: RayCaster, points, eps: float, light_pos,
-                    soft_radius: float = 0.0):
+def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radius: float = 0.0):
     """Visibility and cos/r² of sample points (points, normals) towards a point light at
     ``light_pos``. A soft radius R makes it cos/(r² + R²): Cycles' soft falloff of a point/spot light of
     radius R is d²/(d² + R²)."""
@@ -100,11 +99,14 @@ def _point_geometry(elements: Elements, caster: RayCaster, points, eps: float, l
     origin = points + side[..., None] * normals * eps
     v = light_pos[None, None, :] - origin
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
+    blocked = caster.occluded(
+        origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1)
+    ).reshape(r.shape)
+    # the geometric term of the point itself (not of the lifted origin): exact at the point
+    v = light_pos[None, None, :] - points
+    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
     to_light = v / r[..., None]
     cos = np.einsum("nsk,nsk->ns", to_light, normals)
-    blocked = caster.occluded(
-        origin.reshape(-1, 3), to_light.reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1)
-    ).reshape(r.shape)
     g = np.where(blocked, 0.0, cos / (r * r + soft_radius**2))
     element, sample = np.nonzero(g)
     n, samples = g.shape
@@ -133,13 +135,13 @@ def build_sources(
     points = _sample_points(elements, samples, rng)
 
     for lamp in scene.point_lights:
-        sources.append(_point_source(lamp, elements, caster, points, eps))
+        sources.append(_point_source(lamp, caster, points, eps))
     for lamp in scene.spot_lights:
-        sources.append(_spot_source(lamp, elements, caster, points, eps))
+        sources.append(_spot_source(lamp, caster, points, eps))
     area_points = _sample_points(elements, area_samples, rng) if (scene.area_lights or any(
         m.is_emissive for m in scene.meshes)) else None
     for lamp in scene.area_lights:
-        sources.append(_area_source(lamp, elements, caster, area_points, eps, rng))
+        sources.append(_area_source(lamp, caster, area_points, eps, rng))
     for oid, mesh in enumerate(scene.meshes):
         if mesh.is_emissive:
             src = _emissive_source(oid, mesh, elements, caster, area_points, eps, rng)
@@ -152,8 +154,8 @@ def _soft_radius(lamp) -> float:
     return float(lamp.radius) if lamp.soft_falloff else 0.0
 
 
-def _point_source(lamp: PointLight, elements, caster, points, eps) -> Source:
-    geo = _point_geometry(elements, caster, points, eps, lamp.position, _soft_radius(lamp))
+def _point_source(lamp: PointLight, caster, points, eps) -> Source:
+    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp))
     # Cycles: intensity c·P/(4π) W/sr (light_units.point_intensity) -> irradiance I·cosθ/r².
     per_watt = light_units.point_intensity(1.0)
     h = geo.per_side() * per_watt
@@ -164,8 +166,8 @@ def _point_source(lamp: PointLight, elements, caster, points, eps) -> Source:
     )
 
 
-def _spot_source(lamp: SpotLight, elements, caster, points, eps) -> Source:
-    geo = _point_geometry(elements, caster, points, eps, lamp.position, _soft_radius(lamp))
+def _spot_source(lamp: SpotLight, caster, points, eps) -> Source:
+    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp))
     reach = geo.per_side() > 0
     if lamp.model == "blender":
         # Cycles: on-axis P/(4π), smoothstep cone edge (light_units.blender_spot_intensity).
@@ -183,7 +185,7 @@ def _spot_source(lamp: SpotLight, elements, caster, points, eps) -> Source:
         )
     src = Source(
         name=lamp.name, kind="spot", strength=float(lamp.flux), color=lamp.color.copy(),
-        unit=np.zeros((2 * elements.count, 3)), reach=reach, geometry=geo,
+        unit=np.zeros((2 * len(points[0]), 3)), reach=reach, geometry=geo,
         direction=lamp.direction.copy(), exponent=float(lamp.exponent),
         flux_per_strength=float(luminance(lamp.color)),
     )
@@ -366,9 +368,9 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     return out
 
 
-def _area_source(lamp: AreaLight, elements, caster, points, eps, rng) -> Source:
+def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False) -> Source:
     emitter = area_light_emitter(lamp)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point)
     h = np.concatenate([h[:, 0], h[:, 1]])  # (2N, 3) per watt
     return Source(
         name=lamp.name, kind="area", strength=float(lamp.power), color=lamp.color.copy(),
@@ -391,3 +393,38 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng) -> Source | 
         color=np.ones(3), unit=h, reach=np.any(h > 0, axis=1), emitter_elements=em,
         flux_per_strength=flux, emitter=emitter,
     )
+
+
+def sources_at_points(scene: Scene, sources: list[Source], caster: RayCaster, points: np.ndarray,
+                      normals: np.ndarray, eps: float, visibility_samples: int, seed: int) -> list[Source]:
+    """The scene's sources (``sources``, as build_sources made them) evaluated at M points with unit
+    normals (M, 3) instead of on elements: each unit (2M, 3) holds the irradiance per unit strength
+    along each normal in its first M rows (the rest: behind). Point and spot lights exactly (one shadow
+    ray each); area lights and emissive meshes in closed form times the visible fraction of
+    ``visibility_samples`` shadow rays per point. cos^n spots keep their sample geometry, so
+    ``cosn_unit`` and ``cosn_gradients`` work at the points as on elements."""
+    rng = np.random.default_rng([seed, 12])
+    single = (points[:, None, :], normals[:, None, :])
+    repeated = (np.repeat(points[:, None, :], visibility_samples, axis=1),
+                np.repeat(normals[:, None, :], visibility_samples, axis=1))
+    lamps = {id(src): lamp for src, lamp in zip(sources, [*scene.point_lights, *scene.spot_lights,
+                                                              *scene.area_lights], strict=False)}
+    out = []
+    for src in sources:
+        if src.kind == "point":
+            out.append(_point_source(lamps[id(src)], caster, single, eps))
+        elif src.kind in ("spot", "spot_blender"):
+            at = _spot_source(lamps[id(src)], caster, single, eps)
+            if src.kind == "spot":  # keep the model's current state (an optimization may have moved it)
+                at.direction, at.exponent = src.direction.copy(), src.exponent
+                at.unit = at.cosn_unit(at.direction, at.exponent)[:, None] * at.color[None, :]
+            out.append(at)
+        elif src.kind == "area":
+            out.append(_area_source(lamps[id(src)], caster, repeated, eps, rng, same_point=True))
+        else:
+            h = emitter_irradiance(src.emitter, *repeated, caster, eps, rng, 1, same_point=True)
+            h = np.concatenate([h[:, 0], h[:, 1]])
+            out.append(Source(name=src.name, kind=src.kind, strength=src.strength, color=src.color, unit=h,
+                              reach=np.any(h > 0, axis=1), emitter_elements=src.emitter_elements,
+                              flux_per_strength=src.flux_per_strength, emitter=src.emitter))
+    return out
