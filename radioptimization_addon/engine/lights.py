@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import light_units
 from .meshing import Elements, sample_elements
@@ -198,8 +199,9 @@ def _spot_source(lamp: SpotLight, caster, points, eps) -> Source:
 PLANE_TOLERANCE = 1e-2  # × the ray offset: a triangle this close to a receiver's plane lies in it
 ANALYTIC_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter triangle) pairs evaluated at once (~40 MB)
 DIRECT_PAIRS_PER_CHUNK = 1 << 18  # (point, emitter point) pairs per chunk of an area source
-NEAR_RADII = 3.0  # closed form within this many emitter radii of its centre
+NEAR_RADII = 4.0  # closed form for emitter triangles within this many of their radii
 ANALYTIC_POINTS = 8  # points per element where the closed form is evaluated
+SENSOR_CLOSED_FORM_PAIRS = 20_000_000  # sensors get the closed form for every emitter triangle up to this
 
 
 def _clip_above(rel: np.ndarray, normals: np.ndarray, tolerance: float):
@@ -228,26 +230,46 @@ def _clip_above(rel: np.ndarray, normals: np.ndarray, tolerance: float):
     return slots, valid.any(axis=-1)
 
 
-def polygon_factor(points: np.ndarray, normals: np.ndarray, tris: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
-    """∫ cos θ_r cos θ_e / r² dA over each emitter triangle as seen from each receiver point (M, T), for
-    the receiver side its normal points to, unoccluded, in closed form (Lambert: Σ_edges β_i n·γ̂_i,
-    the triangle clipped to the receiver's hemisphere, ``tolerance`` metres above its plane: a triangle
-    in the receiver's own plane sends nothing). Orientation-free (both sides of the emitter)."""
-    m, t = len(points), len(tris)
-    out = np.zeros((m, t))
-    rows = max(1, ANALYTIC_PAIRS_PER_CHUNK // max(t, 1))
-    for a in range(0, m, rows):
-        b = min(a + rows, m)
-        rel = tris[None, :, :, :] - points[a:b, None, None, :]  # (M, T, 3, 3)
-        poly, any_above = _clip_above(rel, normals[a:b], tolerance)
-        nxt = np.roll(poly, -1, axis=-2)
-        c = np.cross(poly, nxt)
-        cn = np.linalg.norm(c, axis=-1)
-        dot = np.einsum("mtkd,mtkd->mtk", poly, nxt)
-        beta = np.arctan2(cn, dot)
-        proj = np.einsum("mtkd,md->mtk", c, normals[a:b]) / np.where(cn > 0, cn, 1.0)
-        out[a:b] = np.where(any_above, 0.5 * np.abs(np.sum(beta * proj, axis=-1)), 0.0)
+def polygon_factor_pairs(points: np.ndarray, normals: np.ndarray, tris: np.ndarray,
+                         tolerance: float = 1e-9) -> np.ndarray:
+    """∫ cos θ_r cos θ_e / r² dA over emitter triangle q as seen from receiver point q, for Q pairs
+    (points, normals (Q, 3), tris (Q, 3, 3)): the receiver side its normal points to, unoccluded, in
+    closed form (Lambert: ½ Σ_edges β_i n·γ̂_i, the triangle clipped to the receiver's hemisphere,
+    ``tolerance`` metres above its plane: a triangle in the receiver's own plane sends nothing).
+    Orientation-free (both sides of the emitter)."""
+    q = len(points)
+    out = np.zeros(q)
+    for a in range(0, q, ANALYTIC_PAIRS_PER_CHUNK):
+        b = min(a + ANALYTIC_PAIRS_PER_CHUNK, q)
+        rel = tris[a:b] - points[a:b, None, :]  # (Q, 3, 3)
+        nrm = normals[a:b]
+        d = np.einsum("qjk,qk->qj", rel, nrm)
+        above = np.all(d > tolerance, axis=1)  # most pairs: the whole triangle above, no clipping
+        crossing = ~above & np.any(d > tolerance, axis=1)
+        res = np.zeros(b - a)
+        res[above] = _lambert(rel[above], nrm[above])
+        if crossing.any():
+            poly, _ = _clip_above(rel[crossing][:, None], nrm[crossing], tolerance)
+            res[crossing] = _lambert(poly[:, 0], nrm[crossing])
+        out[a:b] = res
     return out
+
+
+def _lambert(poly: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """½ |Σ_edges β_i n·γ̂_i| of closed polygons (Q, K, 3) relative to their receivers."""
+    nxt = np.roll(poly, -1, axis=-2)
+    c = np.cross(poly, nxt)
+    cn = np.linalg.norm(c, axis=-1)
+    beta = np.arctan2(cn, np.einsum("qkd,qkd->qk", poly, nxt))
+    proj = np.einsum("qkd,qd->qk", c, normals) / np.where(cn > 0, cn, 1.0)
+    return 0.5 * np.abs(np.sum(beta * proj, axis=-1))
+
+
+def polygon_factor(points: np.ndarray, normals: np.ndarray, tris: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
+    """``polygon_factor_pairs`` for every (point, triangle) pair: (M, T)."""
+    m, t = len(points), len(tris)
+    pi, ti = np.repeat(np.arange(m), t), np.tile(np.arange(t), m)
+    return polygon_factor_pairs(points[pi], normals[pi], tris[ti], tolerance).reshape(m, t)
 
 
 @dataclass
@@ -264,9 +286,9 @@ class Emitter:
         self.area = 0.5 * np.linalg.norm(np.cross(self.tris[:, 1] - self.tris[:, 0], self.tris[:, 2] - self.tris[:, 0]),
                                          axis=1)
         self.cdf = np.cumsum(self.area) / self.area.sum()
-        pts = self.tris.reshape(-1, 3)
-        self.center = 0.5 * (pts.min(0) + pts.max(0))
-        self.radius = float(np.linalg.norm(pts - self.center, axis=1).max())
+        self.centroid = self.tris.mean(axis=1)
+        self.tri_radius = np.linalg.norm(self.tris - self.centroid[:, None, :], axis=2).max(axis=1)
+        self.tree = cKDTree(self.centroid)
 
     def sample(self, u: np.ndarray, v: np.ndarray, w: np.ndarray):
         """Points on the emitter, uniform by area, from uniform u (picks the triangle), v, w."""
@@ -306,16 +328,18 @@ def emissive_mesh_emitter(elements: Elements, emitter_elements: np.ndarray) -> E
 
 
 def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray, caster: RayCaster, eps: float,
-                       rng, analytic_points: int, same_point: bool = False) -> np.ndarray:
+                       rng, analytic_points: int, same_point: bool = False, all_near: bool = False) -> np.ndarray:
     """Irradiance per unit strength (G, 2, 3) on the front (along the normals) and back of G groups of S
     sample points (points, normals: (G, S, 3)), averaged over each group: an element's sample points,
     or one sensor repeated S times (``same_point``).
 
-    Near the emitter (within NEAR_RADII of its radii) the unoccluded integral is taken in closed form
-    (``polygon_factor``, at the first ``analytic_points`` points of the group) and multiplied by the
-    visible fraction of the integrand that the S shadow rays to paired emitter points find: exact when
-    nothing is in the way, however close the point (a contact edge, 1 cm from a strip). Farther away the
-    paired points' estimate is used as it is (its integrand varies little there)."""
+    For the emitter triangles near a point (within NEAR_RADII of their radii) the unoccluded integral is
+    taken in closed form (``polygon_factor_pairs``, at the first ``analytic_points`` points of the
+    group) and multiplied by the visible fraction that the shadow rays to paired emitter points on those
+    triangles find: exact when nothing is in the way, however close the point (a contact edge, 1 cm
+    from a strip). The farther triangles get the paired points' estimate as it is (their integrand
+    varies little over them), so the cost grows with the receivers near the emitter, not with all.
+    ``all_near``: the closed form for every triangle (sensors, when points × triangles is affordable)."""
     g, s = points.shape[:2]
     out = np.zeros((g, 2, 3))
     if g == 0:
@@ -323,11 +347,12 @@ def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray
     rows = max(1, DIRECT_PAIRS_PER_CHUNK // s)
     for a in range(0, g, rows):
         b = min(a + rows, g)
-        out[a:b] = _emitter_chunk(emitter, points[a:b], normals[a:b], caster, eps, rng, analytic_points, same_point)
+        out[a:b] = _emitter_chunk(emitter, points[a:b], normals[a:b], caster, eps, rng, analytic_points, same_point,
+                                  all_near)
     return out
 
 
-def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, same_point):
+def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, same_point, all_near):
     g, s = points.shape[:2]
     uv = stratified_unit_square(rng, g, s)
     lpts, lt = emitter.sample(uv[..., 0].astype(np.float64), uv[..., 1].astype(np.float64), rng.random((g, s)))
@@ -339,38 +364,49 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     cos_r = np.einsum("gsk,gsk->gs", to_light, normals)
     cos_e = -np.einsum("gsk,gsk->gs", to_light, emitter.normals[lt])
     cos_e = np.maximum(cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
-    blocked = caster.occluded(origin.reshape(-1, 3), to_light.reshape(-1, 3),
-                              np.maximum(r - 2 * eps, 0).reshape(-1)).reshape(r.shape)
-    w = cos_e * cos_r / (r * r)  # signed by the receiver's side
-    w = np.where(r < 10 * eps, 0.0, w)
-    lum = luminance(emitter.radiance[lt])
-    wl = w[..., None] * emitter.radiance[lt]
-    visible = ~blocked
-    total_area = float(emitter.area.sum())
+    visible = ~caster.occluded(origin.reshape(-1, 3), to_light.reshape(-1, 3),
+                               np.maximum(r - 2 * eps, 0).reshape(-1)).reshape(r.shape)
+    w = np.where(r < 10 * eps, 0.0, cos_e * cos_r / (r * r))  # signed by the receiver's side
+    near_pair = np.linalg.norm(points - emitter.centroid[lt], axis=-1) < NEAR_RADII * emitter.tri_radius[lt]
+    near_pair |= all_near
+    radiance = emitter.radiance[lt]
+    lum = luminance(radiance)
+    # closed form at the first analytic points of each group, for the triangles near each point
+    na = 1 if same_point else min(s, analytic_points)
+    p = points[:, :na].reshape(-1, 3)
+    nrm = normals[:, :na].reshape(-1, 3)
+    if all_near:
+        pi, ti = np.repeat(np.arange(len(p)), len(emitter.tris)), np.tile(np.arange(len(emitter.tris)), len(p))
+    else:
+        pairs = emitter.tree.query_ball_point(p, NEAR_RADII * float(emitter.tri_radius.max()), return_sorted=False)
+        counts = np.fromiter((len(x) for x in pairs), dtype=np.int64, count=len(pairs))
+        pi = np.repeat(np.arange(len(p)), counts)
+        ti = np.concatenate([np.asarray(x, dtype=np.int64) for x in pairs]) if counts.sum() else np.zeros(0, np.int64)
+        keep = np.linalg.norm(p[pi] - emitter.centroid[ti], axis=1) < NEAR_RADII * emitter.tri_radius[ti]
+        pi, ti = pi[keep], ti[keep]
     out = np.zeros((g, 2, 3))
+    total_area = float(emitter.area.sum())
     for k, sign in enumerate((1.0, -1.0)):
         ws = np.maximum(sign * w, 0.0)
-        # the paired points' estimate: E = A · ⟨L cos cos / r² · V⟩
-        out[:, k] = total_area * np.mean(np.maximum(sign * wl, 0.0) * visible[..., None], axis=1)
-        ratio = np.divide((ws * lum * visible).sum(1), (ws * lum).sum(1), out=np.ones(g),
-                          where=(ws * lum).sum(1) > 0)
-        near = np.linalg.norm(points - emitter.center, axis=-1).min(axis=1) < NEAR_RADII * emitter.radius
-        if not near.any():
+        # far triangles: the paired points' estimate E = A · ⟨L cos cos / r² · V⟩ over samples on them
+        out[:, k] = total_area * np.mean((ws * visible * ~near_pair)[..., None] * radiance, axis=1)
+        if not len(pi):
             continue
-        na = 1 if same_point else min(s, analytic_points)
-        p = points[near, :na].reshape(-1, 3)
-        nrm = sign * normals[near, :na].reshape(-1, 3)
-        factor = polygon_factor(p, nrm, emitter.tris, PLANE_TOLERANCE * eps)  # (M, T)
+        factor = polygon_factor_pairs(p[pi], sign * nrm[pi], emitter.tris[ti], PLANE_TOLERANCE * eps)
         if emitter.one_sided:
-            factor *= np.einsum("mtk,tk->mt", p[:, None, :] - emitter.tris[None, :, 0, :], emitter.normals) > 0
-        unoccluded = (factor @ emitter.radiance).reshape(-1, na, 3).mean(axis=1)
-        out[near, k] = unoccluded * ratio[near, None]
+            factor *= np.einsum("qk,qk->q", p[pi] - emitter.tris[ti, 0], emitter.normals[ti]) > 0
+        unoccluded = np.stack([np.bincount(pi, factor * emitter.radiance[ti, c], minlength=len(p))
+                               for c in range(3)], axis=1).reshape(g, na, 3).mean(axis=1)
+        # near triangles' visible fraction, from the samples that fell on them
+        wn = ws * lum * near_pair
+        ratio = np.divide((wn * visible).sum(1), wn.sum(1), out=np.ones(g), where=wn.sum(1) > 0)
+        out[:, k] += unoccluded * ratio[:, None]
     return out
 
 
 def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False) -> Source:
     emitter = area_light_emitter(lamp)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point, all_near=same_point)
     h = np.concatenate([h[:, 0], h[:, 1]])  # (2N, 3) per watt
     return Source(
         name=lamp.name, kind="area", strength=float(lamp.power), color=lamp.color.copy(),
@@ -422,7 +458,8 @@ def sources_at_points(scene: Scene, sources: list[Source], caster: RayCaster, po
         elif src.kind == "area":
             out.append(_area_source(lamps[id(src)], caster, repeated, eps, rng, same_point=True))
         else:
-            h = emitter_irradiance(src.emitter, *repeated, caster, eps, rng, 1, same_point=True)
+            h = emitter_irradiance(src.emitter, *repeated, caster, eps, rng, 1, same_point=True,
+                                   all_near=len(points) * len(src.emitter.tris) <= SENSOR_CLOSED_FORM_PAIRS)
             h = np.concatenate([h[:, 0], h[:, 1]])
             out.append(Source(name=src.name, kind=src.kind, strength=src.strength, color=src.color, unit=h,
                               reach=np.any(h > 0, axis=1), emitter_elements=src.emitter_elements,

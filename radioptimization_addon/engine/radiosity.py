@@ -55,7 +55,7 @@ class Settings:
         return s
 
 
-def estimated_memory_gb(elements: int, settings: Settings) -> float:
+def estimated_memory_gb(elements: int, settings: Settings, pieces: int = 0) -> float:
     """Upper bound of the model's memory: at most rays_per_side non-zeros per element side in F, stored as
     float32 + int32 with its transpose and float64 working copies (~40 bytes per non-zero); measured peak
     at 100k elements and 128 rays: 0.96 GB against 1.0 GB estimated."""
