@@ -64,6 +64,24 @@ def test_element_limit_refuses_before_building_and_names_the_setting():
     assert "max_elements" in str(err.value) and "max_element_size" in str(err.value)
 
 
+def test_memory_beyond_what_is_available_is_refused_in_one_line_before_ray_casting(monkeypatch):
+    from radioptimization_addon.engine import radiosity
+
+    scene = Scene(meshes=shapes.room_walls((4, 3, 2.5)), point_lights=[PointLight("Lamp", (2, 1.5, 2), 50.0)])
+    need = radiosity.estimated_memory_gb(1000, Settings(), 2000, 1)
+    assert need > radiosity.estimated_memory_gb(1000, Settings(), 0, 0) > radiosity.MEMORY_BASE_GB
+    assert radiosity.available_memory_gb() is None or radiosity.available_memory_gb() > 0
+    monkeypatch.setattr(radiosity, "available_memory_gb", lambda: 0.05)
+    monkeypatch.setattr(radiosity, "form_factors", lambda *a, **k: pytest.fail("cast rays after refusing"))
+    with pytest.raises(LimitError) as err:
+        RadiosityModel(scene, Settings(max_element_size=0.25))
+    msg = str(err.value)
+    assert "\n" not in msg and "0.1 GB of memory is available" in msg and "max_element_size" in msg
+    monkeypatch.setattr(radiosity, "available_memory_gb", lambda: None)  # the OS does not say: no guard
+    monkeypatch.undo()
+    assert RadiosityModel(scene, Settings(max_element_size=0.5)).elements.count > 0
+
+
 def test_bad_settings_are_named():
     with pytest.raises(InputError, match="settings.max_element_size"):
         Settings.from_dict({"max_element_size": -1})

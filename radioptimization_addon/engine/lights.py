@@ -126,28 +126,40 @@ def build_sources(
     samples: int = 4,
     area_samples: int = 32,
     seed: int = 1,
+    progress=None,
 ) -> list[Source]:
-    """All direct-light sources of the scene, in the order lights then emissive meshes."""
+    """All direct-light sources of the scene, in the order lights then emissive meshes.
+    ``progress(fraction)`` is called after each source."""
     rng = np.random.default_rng(seed)
     n = elements.count
     sources: list[Source] = []
     if n == 0:
         return sources
     points = _sample_points(elements, samples, rng)
+    emissive = [(oid, m) for oid, m in enumerate(scene.meshes) if m.is_emissive]
+    total = len(scene.lights) + len(emissive)
+
+    def step(done: float):
+        if progress is not None:
+            progress(min(1.0, done / max(total, 1)))
 
     for lamp in scene.point_lights:
         sources.append(_point_source(lamp, caster, points, eps))
+        step(len(sources))
     for lamp in scene.spot_lights:
         sources.append(_spot_source(lamp, caster, points, eps))
-    area_points = _sample_points(elements, area_samples, rng) if (scene.area_lights or any(
-        m.is_emissive for m in scene.meshes)) else None
-    for lamp in scene.area_lights:
-        sources.append(_area_source(lamp, caster, area_points, eps, rng))
-    for oid, mesh in enumerate(scene.meshes):
-        if mesh.is_emissive:
-            src = _emissive_source(oid, mesh, elements, caster, area_points, eps, rng)
-            if src is not None:
-                sources.append(src)
+        step(len(sources))
+    area_points = _sample_points(elements, area_samples, rng) if (scene.area_lights or emissive) else None
+    for k, lamp in enumerate(scene.area_lights):
+        done = len(scene.point_lights) + len(scene.spot_lights) + k
+        sources.append(_area_source(lamp, caster, area_points, eps, rng, progress=lambda f, d=done: step(d + f)))
+    for k, (oid, mesh) in enumerate(emissive):
+        done = len(scene.lights) + k
+        src = _emissive_source(oid, mesh, elements, caster, area_points, eps, rng,
+                               progress=lambda f, d=done: step(d + f))
+        if src is not None:
+            sources.append(src)
+    step(total)
     return sources
 
 
@@ -289,6 +301,7 @@ class Emitter:
         self.centroid = self.tris.mean(axis=1)
         self.tri_radius = np.linalg.norm(self.tris - self.centroid[:, None, :], axis=2).max(axis=1)
         self.tree = cKDTree(self.centroid)
+        self.lo, self.hi = self.tris.reshape(-1, 3).min(axis=0), self.tris.reshape(-1, 3).max(axis=0)
 
     def sample(self, u: np.ndarray, v: np.ndarray, w: np.ndarray):
         """Points on the emitter, uniform by area, from uniform u (picks the triangle), v, w."""
@@ -328,7 +341,8 @@ def emissive_mesh_emitter(elements: Elements, emitter_elements: np.ndarray) -> E
 
 
 def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray, caster: RayCaster, eps: float,
-                       rng, analytic_points: int, same_point: bool = False, all_near: bool = False) -> np.ndarray:
+                       rng, analytic_points: int, same_point: bool = False, all_near: bool = False,
+                       progress=None) -> np.ndarray:
     """Irradiance per unit strength (G, 2, 3) on the front (along the normals) and back of G groups of S
     sample points (points, normals: (G, S, 3)), averaged over each group: an element's sample points,
     or one sensor repeated S times (``same_point``).
@@ -349,6 +363,8 @@ def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray
         b = min(a + rows, g)
         out[a:b] = _emitter_chunk(emitter, points[a:b], normals[a:b], caster, eps, rng, analytic_points, same_point,
                                   all_near)
+        if progress is not None:
+            progress(b / g)
     return out
 
 
@@ -378,9 +394,12 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     if all_near:
         pi, ti = np.repeat(np.arange(len(p)), len(emitter.tris)), np.tile(np.arange(len(emitter.tris)), len(p))
     else:
-        pairs = emitter.tree.query_ball_point(p, NEAR_RADII * float(emitter.tri_radius.max()), return_sorted=False)
+        reach = NEAR_RADII * float(emitter.tri_radius.max())
+        box_gap = np.maximum(np.maximum(emitter.lo - p, p - emitter.hi), 0.0)
+        cand = np.nonzero(np.einsum("qk,qk->q", box_gap, box_gap) < reach * reach)[0]  # near its bounding box
+        pairs = emitter.tree.query_ball_point(p[cand], reach, return_sorted=False) if len(cand) else []
         counts = np.fromiter((len(x) for x in pairs), dtype=np.int64, count=len(pairs))
-        pi = np.repeat(np.arange(len(p)), counts)
+        pi = np.repeat(cand, counts)
         ti = np.concatenate([np.asarray(x, dtype=np.int64) for x in pairs]) if counts.sum() else np.zeros(0, np.int64)
         keep = np.linalg.norm(p[pi] - emitter.centroid[ti], axis=1) < NEAR_RADII * emitter.tri_radius[ti]
         pi, ti = pi[keep], ti[keep]
@@ -404,9 +423,10 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     return out
 
 
-def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False) -> Source:
+def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False, progress=None) -> Source:
     emitter = area_light_emitter(lamp)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point, all_near=same_point)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point, all_near=same_point,
+                           progress=progress)
     h = np.concatenate([h[:, 0], h[:, 1]])  # (2N, 3) per watt
     return Source(
         name=lamp.name, kind="area", strength=float(lamp.power), color=lamp.color.copy(),
@@ -415,12 +435,12 @@ def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False) ->
     )
 
 
-def _emissive_source(oid, mesh, elements, caster, points, eps, rng) -> Source | None:
+def _emissive_source(oid, mesh, elements, caster, points, eps, rng, progress=None) -> Source | None:
     em = np.nonzero((elements.object_id == oid) & np.any(elements.emission > 0, axis=1))[0]
     if not len(em):
         return None
     emitter = emissive_mesh_emitter(elements, em)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS)
+    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, progress=progress)
     h = np.concatenate([h[:, 0], h[:, 1]])
     # Emitted flux per unit strength: radiance·π per side, both sides.
     flux = float(np.sum(luminance(elements.emission[em]) * elements.area[em]) * np.pi * 2.0)

@@ -161,19 +161,25 @@ def _object_pieces(oid: int, m, max_element_size: float):
     return dict(tri=ptri, bary=pbary, source=idx[local], area=0.5 * norm, normal=normal, key=key), dropped, len(idx)
 
 
-def build_elements(scene: Scene, max_element_size: float) -> Elements:
+def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elements:
     """The light mesh of a scene (the element limit is checked by the caller, before the expensive
-    steps)."""
+    steps). ``progress(fraction)`` is called after each object (by triangles done; the clustering of
+    all pieces is the last 20%)."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
     names = [m.name for m in scene.meshes]
     parts, dropped, triangles = [], 0, 0
+    total = max(1, sum(len(m.triangles) for m in scene.meshes))
+    done = 0
     for oid, m in enumerate(scene.meshes):
         part, d, t = _object_pieces(oid, m, max_element_size)
         dropped += d
         triangles += t
+        done += len(m.triangles)
         if part is not None:
             parts.append(part)
+        if progress is not None:
+            progress(0.8 * done / total)
     if not parts:
         return _empty_elements(names, dropped, triangles)
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -55,11 +55,51 @@ class Settings:
         return s
 
 
-def estimated_memory_gb(elements: int, settings: Settings, pieces: int = 0) -> float:
-    """Upper bound of the model's memory: at most rays_per_side non-zeros per element side in F, stored as
-    float32 + int32 with its transpose and float64 working copies (~40 bytes per non-zero); measured peak
-    at 100k elements and 128 rays: 0.96 GB against 1.0 GB estimated."""
-    return 2 * elements * settings.rays_per_side * 40 / 1e9
+# Measured with scripts/bench_scale.py (see estimated_memory_gb): bytes per unit of each part.
+MEMORY_BASE_GB = 0.35  # interpreter, numpy/scipy/embree, the scene's own arrays at small sizes
+BYTES_PER_PIECE = 700  # piece arrays, Embree's copy and BVH, adjacency/interpolation work arrays
+BYTES_PER_NONZERO = 40  # F while built and sliced, Fᵀ, float64 working copies (peak during the build)
+NONZEROS_PER_RAY = 0.6  # distinct sides hit per ray cast (measured 0.5–0.6 on rooms at 128 rays)
+BYTES_PER_ELEMENT = 6000  # sample points of direct light (32 per element), per-side arrays, solver spans
+BYTES_PER_SOURCE_ELEMENT = 60  # each source's irradiance per unit strength on both sides (2 × 3 float64)
+
+
+def estimated_memory_gb(elements: int, settings: Settings, pieces: int = 0, sources: int = 0) -> float:
+    """Peak memory of building and solving a model, in GB (10^9 bytes): a fixed base, the pieces (true
+    triangles), the form-factor matrix (about NONZEROS_PER_RAY distinct sides per ray, rays_per_side per
+    side, two sides per element) at its peak while built, and per-element and per-source arrays.
+    Calibrated on scripts/bench_scale.py's office (README: estimate against measured peak RSS)."""
+    nnz = 2 * elements * settings.rays_per_side * NONZEROS_PER_RAY
+    total = (pieces * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO + elements * BYTES_PER_ELEMENT
+             + sources * elements * BYTES_PER_SOURCE_ELEMENT)
+    return MEMORY_BASE_GB + total / 1e9
+
+
+def available_memory_gb() -> float | None:
+    """MemAvailable from /proc/meminfo (Linux), in GB; None where the OS does not say."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 / 1e9
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_memory(elements: int, settings: Settings, pieces: int = 0, sources: int = 0) -> float:
+    """Refuse, with one line, a model whose estimated peak exceeds the memory available now (the
+    single place that checks it; the CLI and the add-on get it through RadiosityModel). Returns the
+    estimate in GB."""
+    need = estimated_memory_gb(elements, settings, pieces, sources)
+    free = available_memory_gb()
+    if free is not None and need > free:
+        raise LimitError(
+            f"the scene needs about {need:.1f} GB for {elements:,} elements at max_element_size "
+            f"{settings.max_element_size:g} m, but only {free:.1f} GB of memory is available; raise "
+            "max_element_size, lower rays_per_side or close other programs"
+        )
+    return need
 
 
 @dataclass
@@ -94,8 +134,11 @@ class RadiosityModel:
         t0 = time.perf_counter()
         estimate = estimate_elements(scene, s.max_element_size) if np.isfinite(s.max_element_size) else 0
         self._check_limit(estimate, "about ")
-        self.elements: Elements = build_elements(scene, s.max_element_size)
+        self.elements: Elements = build_elements(scene, s.max_element_size,
+                                                 progress=(lambda f: progress("meshing", f)) if progress else None)
         self._check_limit(self.elements.count, "")
+        check_memory(self.elements.count, s, self.elements.piece_count, len(scene.lights) + sum(
+            m.is_emissive for m in scene.meshes))
         if self.elements.dropped_faces:
             self.warnings.append(
                 f"{self.elements.dropped_faces} degenerate faces (zero area or NaN) were ignored"
@@ -116,7 +159,8 @@ class RadiosityModel:
         t0 = time.perf_counter()
         self.sources: list[Source] = (
             build_sources(scene, self.elements, self.caster, eps, s.direct_samples, s.area_samples,
-                          seed=s.seed + 1) if n else []
+                          seed=s.seed + 1, progress=(lambda f: progress("direct_light", f)) if progress else None)
+            if n else []
         )
         self.seconds["direct"] = time.perf_counter() - t0
         self.rays_cast = self.caster.rays_cast if self.caster else 0
@@ -137,10 +181,7 @@ class RadiosityModel:
         self.active = np.nonzero(reach)[0]
         self.side_element = self.active % n if n else self.active
         self.side_is_back = self.active >= n
-        F = F_full[self.active][:, self.active]
-        self.form_factor_nnz = int(F.nnz)
         self.form_factor_rowsum = np.asarray(F_full.sum(axis=1)).ravel()  # escape = 1 − rowsum
-        self.transport = Transport(F, s.tolerance, s.max_iterations, threads=s.threads)
         # Which side of each element is the one people see (written back, used for stats): the one with
         # more potential light; front on ties. -1 where neither side is active.
         potential = np.zeros(2 * n)
@@ -148,6 +189,11 @@ class RadiosityModel:
             potential += np.abs(src.unit).sum(axis=1) + src.reach * 1e-12
         potential += emitting
         potential += np.asarray(F_full @ potential)
+        F = F_full[self.active][:, self.active]
+        del F_full  # one copy of the matrix at a time
+        self.form_factor_nnz = int(F.nnz)
+        self.transport = Transport(F, s.tolerance, s.max_iterations, threads=s.threads)
+        del F
         self._primary = np.full(n, -1, dtype=np.int64)
         pos = np.full(2 * n, -1, dtype=np.int64)
         pos[self.active] = np.arange(len(self.active))
