@@ -171,7 +171,7 @@ def run_one(size: str, corners: bool) -> dict:
                     "scene_generation": round(t_build, 2)},
         "max_progress_gap_s": round(stages.get("max_progress_gap_s", 0.0), 2),
         "peak_gb": round(peak, 2),
-        "estimate_gb": round(estimated_memory_gb(el.count, settings, el.piece_count, len(model.sources)), 2),
+        "estimate_gb": round(estimated_memory_gb(el.count, settings, len(model.sources), el.piece_count), 2),
     }
 
 

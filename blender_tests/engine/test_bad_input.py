@@ -68,7 +68,7 @@ def test_memory_beyond_what_is_available_is_refused_in_one_line_before_ray_casti
     from radioptimization_addon.engine import radiosity
 
     scene = Scene(meshes=shapes.room_walls((4, 3, 2.5)), point_lights=[PointLight("Lamp", (2, 1.5, 2), 50.0)])
-    need = radiosity.estimated_memory_gb(1000, Settings(), 2000, 1)
+    need = radiosity.estimated_memory_gb(1000, Settings(), 1, 2000)
     assert need > radiosity.estimated_memory_gb(1000, Settings(), 0, 0) > radiosity.MEMORY_BASE_GB
     assert radiosity.available_memory_gb() is None or radiosity.available_memory_gb() > 0
     monkeypatch.setattr(radiosity, "available_memory_gb", lambda: 0.05)

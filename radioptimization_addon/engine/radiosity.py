@@ -64,7 +64,7 @@ BYTES_PER_ELEMENT = 6000  # sample points of direct light (32 per element), per-
 BYTES_PER_SOURCE_ELEMENT = 60  # each source's irradiance per unit strength on both sides (2 × 3 float64)
 
 
-def estimated_memory_gb(elements: int, settings: Settings, pieces: int = 0, sources: int = 0) -> float:
+def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
     """Peak memory of building and solving a model, in GB (10^9 bytes): a fixed base, the pieces (true
     triangles), the form-factor matrix (about NONZEROS_PER_RAY distinct sides per ray, rays_per_side per
     side, two sides per element) at its peak while built, and per-element and per-source arrays.
@@ -87,11 +87,11 @@ def available_memory_gb() -> float | None:
     return None
 
 
-def check_memory(elements: int, settings: Settings, pieces: int = 0, sources: int = 0) -> float:
+def check_memory(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
     """Refuse, with one line, a model whose estimated peak exceeds the memory available now (the
-    single place that checks it; the CLI and the add-on get it through RadiosityModel). Returns the
-    estimate in GB."""
-    need = estimated_memory_gb(elements, settings, pieces, sources)
+    single place that checks it; the CLI and the add-on get it through RadiosityModel). Arguments in
+    the order of estimated_memory_gb. Returns the estimate in GB."""
+    need = estimated_memory_gb(elements, settings, sources, pieces)
     free = available_memory_gb()
     if free is not None and need > free:
         raise LimitError(
@@ -137,8 +137,8 @@ class RadiosityModel:
         self.elements: Elements = build_elements(scene, s.max_element_size,
                                                  progress=(lambda f: progress("meshing", f)) if progress else None)
         self._check_limit(self.elements.count, "")
-        check_memory(self.elements.count, s, self.elements.piece_count, len(scene.lights) + sum(
-            m.is_emissive for m in scene.meshes))
+        sources = len(scene.lights) + sum(1 for m in scene.meshes if m.is_emissive)
+        check_memory(self.elements.count, s, sources, self.elements.piece_count)
         if self.elements.dropped_faces:
             self.warnings.append(
                 f"{self.elements.dropped_faces} degenerate faces (zero area or NaN) were ignored"
