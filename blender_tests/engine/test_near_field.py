@@ -10,7 +10,8 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.lights import polygon_factor
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
-from radioptimization_addon.engine.scene import AreaLight, Scene
+from radioptimization_addon.engine.scene import AreaLight, MeshObject, Scene
+from radioptimization_addon.engine.sensors import corner_radiance, corner_sensors
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_form_factors import parallel_rectangles, perpendicular_rectangles  # noqa: E402  (the catalogue)
@@ -58,3 +59,26 @@ def test_area_light_over_a_floor_closed_form_average():
     got = model.object_stats(model.solve())["Floor"].irradiance_avg[0]
     # radiance P/(πA), so E_avg = π L F = P F / A (reciprocity: A1 F12 = A2 F21, equal areas)
     assert got == pytest.approx(100.0 * parallel_rectangles(1, 1, 0.5), rel=0.01)
+
+
+def test_radiosity_at_the_corners_of_plates_sharing_an_edge_within_1_percent():
+    """The floor's corner values by point sensors (the Radiosity attribute's quantity, B/π = ρ E/π) on a
+    4 × 4 grid of quads against adaptive quadrature at the same points, the shared edge included."""
+    from test_sensors import rectangle_integral
+
+    rho, radiance, cuts = 0.5, 2.0, 4
+    g = np.linspace(0.0, 1.0, cuts + 1)
+    verts = np.array([[x, y, 0.0] for y in g for x in g])
+    polys = [[j * (cuts + 1) + i, j * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i]
+             for j in range(cuts) for i in range(cuts)]
+    floor = MeshObject.from_polygons("Floor", verts, polys, rho)
+    wall = shapes.quad("Wall", [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0]], reflectance=0.0, emission=radiance)
+    model = RadiosityModel(Scene(meshes=[floor, wall]), Settings(max_element_size=0.25))
+    sensors = corner_sensors(model, ["Floor"])
+    got = corner_radiance(model, model.solve(), sensors)["Floor"][:, 0]
+    points = sensors["Floor"][0].points
+    expect = np.array([rho * radiance / np.pi * rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0])
+                       for p in points])
+    assert np.min(points[:, 1]) < 1e-3  # corners on the shared edge are read just inside the floor
+    assert np.mean(got) == pytest.approx(np.mean(expect), rel=0.01)
+    assert np.max(np.abs(got / expect - 1)) < 0.01

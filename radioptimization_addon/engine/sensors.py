@@ -124,3 +124,48 @@ def sensor_gradient(model, sensors: SensorLight, solution, g: np.ndarray, streng
     d_rho = np.zeros((el.count, 3))
     np.add.at(d_rho, model.side_element, d_side)
     return d_strength, d_rho
+
+
+CORNER_INSET = 1e-3  # corners are read this fraction of the way towards their triangle's centre
+
+
+def corner_sensors(model, names=None, **kwargs) -> dict[str, tuple]:
+    """Sensors at the mesh corners of the named objects (default: all): per object, (the SensorLight,
+    the corners it covers, the triangle of each). A corner is read just inside its triangle (CORNER_INSET of the way to
+    its centre) with the triangle's normal, so at a contact edge it gets the limit from its own face."""
+    out = {}
+    for m in model.scene.meshes:
+        if names is not None and m.name not in names:
+            continue
+        tri = m.triangle_points()
+        if not len(tri):
+            continue
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(cross, axis=1)
+        good = np.nonzero(np.isfinite(norm) & (norm > 1e-12))[0]
+        tri_of_corner = np.full(len(m.corner_vertex), -1, dtype=np.int64)
+        tri_of_corner[m.triangles[good].reshape(-1)] = np.repeat(good, 3)
+        corners = np.nonzero(tri_of_corner >= 0)[0]
+        t = tri_of_corner[corners]
+        pos = m.vertices[m.corner_vertex[corners]]
+        pos = pos + CORNER_INSET * (tri[t].mean(axis=1) - pos)
+        out[m.name] = (evaluate_sensors(model, pos, cross[t] / norm[t, None], **kwargs), corners, t)
+    return out
+
+
+def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
+    """Outgoing radiance B/π (W/(m²·sr) per channel) at every mesh corner evaluated by point sensors
+    (what the ``Radiosity`` attribute stores, design.md §2): ρ·H/π of the corner's triangle plus its
+    emitted radiance, at the scene's own strengths. Corners of degenerate triangles stay 0. ``sensors``: from
+    corner_sensors."""
+    sensors = corner_sensors(model) if sensors is None else sensors
+    out = {}
+    for m in model.scene.meshes:
+        values = np.zeros((len(m.corner_vertex), 3))
+        if m.name in sensors:
+            light, corners, t = sensors[m.name]
+            h = light.irradiance(solution)
+            emitted = m.emission[t] * m.emission_strength
+            values[corners] = np.clip(m.reflectance[t], 0, 1) * h / np.pi + emitted
+        out[m.name] = values
+    return out
