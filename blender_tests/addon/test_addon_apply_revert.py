@@ -176,8 +176,9 @@ def test_apply_then_revert_restores_everything_exactly(addon, tmp_path):
     assert bpy.ops.radiopt.apply() == {"FINISHED"}
     assert bpy.ops.radiopt.revert() == {"FINISHED"}
     assert diff(before, snapshot()) == []
-    with pytest.raises(RuntimeError, match="Nothing to revert|poll"):
-        bpy.ops.radiopt.revert()
+    with pytest.raises(RuntimeError, match="Nothing to revert: Apply has not changed this scene") as exc:
+        bpy.ops.radiopt.revert()  # a second Revert says why (poll_message_set), not a bare poll() failure
+    assert "context is incorrect" not in str(exc.value)
 
 
 def test_cancel_mid_run_leaves_a_consistent_scene(addon, monkeypatch):

@@ -118,12 +118,18 @@ def test_scene_too_large_for_the_element_limit(addon, capfd):
     assert "Max Element Size" in message and "0.005" in message
 
 
-def test_apply_and_revert_without_a_result(addon, capfd):
+def test_apply_and_revert_without_a_result_say_why(addon, capfd):
+    """Disabled Apply/Revert give their reason (poll_message_set: the button's tooltip, and the error a
+    script's call raises), never a bare "poll() failed, context is incorrect"."""
     lit_room(addon)
-    with pytest.raises(RuntimeError, match="poll"):
+    for op in (bpy.ops.radiopt.apply, bpy.ops.radiopt.revert):
+        assert not op.poll()
+    with pytest.raises(RuntimeError, match="No optimized design to apply: run Optimize first") as exc:
         bpy.ops.radiopt.apply()
-    with pytest.raises(RuntimeError, match="poll"):
+    assert "context is incorrect" not in str(exc.value)
+    with pytest.raises(RuntimeError, match="Nothing to revert: Apply has not changed this scene") as exc:
         bpy.ops.radiopt.revert()
+    assert "context is incorrect" not in str(exc.value)
 
 
 def test_an_internal_error_is_reported_as_such(addon, monkeypatch, capfd):

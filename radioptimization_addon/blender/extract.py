@@ -78,6 +78,10 @@ from ..engine.scene import SURFACE_CLASSES, AreaLight, MeshObject, PointLight, S
 DEFAULT_ALBEDO = 0.8 * float(light_units.principled_diffuse_factor(0.5))
 MESH_LIKE = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 COSN_PROPERTY = "radiopt_cosn"
+# The largest coordinate (metres from the origin) a scene may have: beyond it float32 ray casting has
+# no precision left for rooms (its spacing at 1e5 m is 8 mm) and welding on a 1e-6 m grid would
+# overflow int64 (a 1e30-scaled object crashed meshing). 100 km holds any building or site.
+MAX_COORDINATE_M = 1e5
 # Colour spaces whose stored values are already scene linear (Rec.709 primaries) or raw data.
 _RAW_COLORSPACES = {"Non-Color", "Linear Rec.709", "scene_linear", "Raw", "Linear"}
 
@@ -236,6 +240,37 @@ def _world(points: np.ndarray, matrix: np.ndarray, scale: float) -> np.ndarray:
     return (points @ matrix[:3, :3].T + matrix[:3, 3]) * scale
 
 
+def _check_placement(kind: str, name: str, matrix: np.ndarray, points: np.ndarray, scale: float) -> None:
+    """Geometry the engine cannot mesh is bad input naming the object: non-finite transform or
+    coordinates, or coordinates beyond ``MAX_COORDINATE_M``."""
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(matrix)):
+            raise InputError(f"{kind} '{name}': its transform is not finite (NaN or infinite location, "
+                             "rotation or scale)")
+        if not np.all(np.isfinite(points)):
+            raise InputError(f"{kind} '{name}': has vertices with NaN or infinite coordinates")
+        far = float(np.max(np.abs(points))) if points.size else 0.0
+    if far > MAX_COORDINATE_M:
+        raise InputError(f"{kind} '{name}': reaches {far:.3g} m from the origin, beyond the {MAX_COORDINATE_M:g} m "
+                         f"the engine can mesh (check its scale {_scale_text(matrix)} and the unit scale {scale:g})")
+
+
+def _check_area(name: str, local: np.ndarray, world: np.ndarray, tris: np.ndarray, matrix: np.ndarray) -> None:
+    """A mesh whose faces have area but lose all of it to the object's transform (zero scale) cannot
+    be meshed: bad input naming the object."""
+    def doubled_areas(points):
+        t = points[tris]
+        return np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+    if np.any(doubled_areas(local) > 0) and not np.any(doubled_areas(world) > 1e-12):
+        raise InputError(f"object '{name}': its faces have no area after its transform (scale "
+                         f"{_scale_text(matrix)}); fix the scale or exclude the object")
+
+
+def _scale_text(matrix: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.3g}" for v in np.linalg.norm(matrix[:3, :3], axis=0)) + ")"
+
+
 # -------------------------------------------------------------------------------------------- extract
 
 
@@ -309,10 +344,14 @@ class _Extractor:
         strengths = [float(sock.default_value) for mat in slot_materials
                      if (sock := emission_strength_input(mat)) is not None and sock.default_value > 0]
         strength = max(strengths) if strengths and np.any(emission) else 1.0
+        with np.errstate(all="ignore"):
+            world = _world(co, matrix, self.scale)
+        _check_placement("object", name, matrix, world, self.scale)
+        _check_area(name, co, world, corner_vertex[tris], matrix)
         self.meshes.append((
             MeshObject(
                 name=name,
-                vertices=_world(co, matrix, self.scale),
+                vertices=world,
                 corner_vertex=corner_vertex,
                 triangles=tris,
                 reflectance=refl_table[idx],
@@ -498,6 +537,7 @@ class _Extractor:
         if _flag(data, "use_nodes", False) and data.node_tree is not None and not has_cosn:
             self.warn(f"light '{name}': its node setup is ignored (power and colour are used)")
         position = matrix[:3, 3] * self.scale
+        _check_placement("light", name, matrix, position[None], self.scale)
         soft = dict(radius=float(getattr(data, "shadow_soft_size", 0.0)) * self.scale,
                     soft_falloff=bool(getattr(data, "use_soft_falloff", True)))
         if kind == "POINT":

@@ -4,6 +4,15 @@ into the scene, and save the output .blend, the report and pictures through temp
 
 Exit codes: 0 finished (constraints may be unmet: the report says so), 2 bad input (one line on stderr
 naming the file, object or field), 1 internal error or interruption.
+
+File safety (design.md §3) is :mod:`.output_files`: every output path is checked before the scene is
+opened, outputs are written to temporary names and renamed into place together at the end, and an
+interruption or failure removes them all; the final message says which happened. Messages go through
+``one_line`` so a name read from the file can never split them.
+
+Test hook: with ``RADIOPTIMIZE_TEST_PAUSE=STAGE`` in the environment (STAGE one of ``PAUSE_STAGES``) the
+run prints ``radioptimize: test pause at STAGE`` on stderr when it reaches that stage and sleeps (up to
+``PAUSE_SECONDS``) so a test can send a signal at a known moment. Unset, it costs one dict lookup.
 """
 
 from __future__ import annotations
@@ -12,7 +21,6 @@ import argparse
 import os
 import signal
 import sys
-import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -22,15 +30,16 @@ import numpy as np
 
 from ..engine import report as report_module
 from ..engine import spec as spec_module
-from ..engine.errors import InputError
+from ..engine.errors import InputError, one_line
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
 from ..engine.study import constraint_table, object_table, run_study, variable_table
 from . import job as job_module
-from . import writeback
+from . import output_files, writeback
 from .extract import extract_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
+PAUSE_ENV, PAUSE_STAGES, PAUSE_SECONDS = "RADIOPTIMIZE_TEST_PAUSE", ("form_factors", "optimize", "writing"), 120
 
 
 class Interrupted(Exception):
@@ -56,11 +65,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("input", nargs="?", help="input .blend (inside Blender: the file Blender opened)")
     p.add_argument("--spec", help="design problem (JSON, version 1), merged over the .blend's properties")
     p.add_argument("--solve-only", action="store_true", help="baseline radiosity only, no optimization")
-    p.add_argument("--out", help="output .blend (never the input, unless OUT is the input path)")
+    p.add_argument("--out", help="output .blend (never the input, unless --overwrite-input is given)")
+    p.add_argument("--overwrite-input", action="store_true",
+                   help="allow --out to be the input .blend (it is replaced only when the run completes)")
     p.add_argument("--report", help="machine-readable report (JSON); an HTML page is written beside it")
     p.add_argument("--images", help="directory for before/after pictures (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
+
+
+_paused: set[str] = set()
+
+
+def test_pause(stage: str) -> None:
+    """The test hook of the module docstring: pause once at ``stage`` if the environment asks for it."""
+    if os.environ.get(PAUSE_ENV) != stage or stage in _paused:
+        return
+    _paused.add(stage)
+    print(f"radioptimize: test pause at {stage}", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + PAUSE_SECONDS
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
 
 
 class Progress:
@@ -73,9 +98,10 @@ class Progress:
 
     def line(self, text: str) -> None:
         if not self.quiet:
-            print(text, file=sys.stderr, flush=True)
+            print(one_line(text, limit=10_000), file=sys.stderr, flush=True)
 
     def stage(self, stage: str, fraction: float) -> None:
+        test_pause(stage)
         pct = int(fraction * 100)
         if self.quiet or pct == self._last or (pct % 10 and pct != 100):
             return
@@ -83,34 +109,34 @@ class Progress:
         self.line(f"{stage.replace('_', ' ')}: {pct:3d}%")
 
     def iteration(self, info) -> None:
+        test_pause("optimize")
         self.line(f"iteration {info.iteration:4d}  objective {info.objective: .6g}  "
                   f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s")
 
 
-def _atomic_write(final: Path, write) -> None:
-    """``write(tmp_path)`` then rename over ``final``; nothing is left behind on failure."""
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=final.suffix + ".tmp", dir=final.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, final)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+def _input_path(args) -> Path:
+    """The input .blend (checked to exist, not yet opened)."""
+    if args.input:
+        path = Path(os.path.abspath(args.input))
+        if not path.is_file():
+            what = "is a folder, not a .blend file" if path.is_dir() else "no such .blend file"
+            raise InputError(f"{output_files.quoted_path(path)}: {what}")
+        if path.suffix.lower() != ".blend":
+            raise InputError(f"{output_files.quoted_path(path)}: not a .blend file")
+        return path
+    if bpy.data.filepath:
+        return Path(os.path.abspath(bpy.data.filepath))
+    raise InputError("no input: give INPUT.blend (or run inside Blender with a saved file)")
 
 
 def _open_input(path: Path) -> None:
-    if not path.is_file():
-        raise InputError(f"{path}: no such .blend file")
-    if path.suffix.lower() != ".blend":
-        raise InputError(f"{path}: not a .blend file")
     # Never run scripts embedded in the file.
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
     try:
         bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
     except RuntimeError as exc:
-        raise InputError(f"{path}: cannot be opened as a .blend file ({str(exc).strip().splitlines()[-1]})") from None
+        raise InputError(f"{output_files.quoted_path(path)}: cannot be opened as a .blend file "
+                         f"({str(exc).strip().splitlines()[-1]})") from None
 
 
 def ensure_registered() -> None:
@@ -121,15 +147,14 @@ def ensure_registered() -> None:
         register()
 
 
-def _spec_for(bscene, engine_scene, spec_path: str | None) -> spec_module.Spec:
+def _spec_for(bscene, engine_scene, spec_path: str | None, override: spec_module.Spec | None) -> spec_module.Spec:
     data, _ = job_module.spec_dict(bscene, engine_scene)
     try:
         base = spec_module.parse_spec(data)
     except InputError as exc:
         raise InputError(f"the .blend's Radioptimization settings: {exc}") from None
-    if spec_path is None:
+    if override is None:
         return base
-    override = spec_module.load_spec(spec_path)
     try:  # paths in messages refer to the spec file's own lists
         spec_module.validate_against_scene(override, engine_scene)
     except InputError as exc:
@@ -137,30 +162,54 @@ def _spec_for(bscene, engine_scene, spec_path: str | None) -> spec_module.Spec:
     return override.merged_over(base)
 
 
+def picture_names(solve_only: bool) -> list[str]:
+    """The PNGs ``--images`` receives (see ``_pictures``)."""
+    labels = ("before",) if solve_only else ("before", "after")
+    names = [f"{label}_{kind}.png" for label in labels for kind in ("radiosity", "illuminance")]
+    return names if solve_only else [*names, "convergence.png"]
+
+
 def run(argv: list[str]) -> int:
     """Run the CLI with ``argv`` (the options; inside Blender, what follows ``--``)."""
     try:
         args = parser().parse_args(argv)
     except _ArgError as exc:
-        print(f"radioptimize: {exc}", file=sys.stderr)
+        print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     progress = Progress(args.quiet)
     old_term = signal.signal(signal.SIGTERM, _raise_interrupted) if _main_thread() else None
+    plan = None
     try:
-        return _run(args, progress)
+        input_path = _input_path(args)
+        if args.spec is not None and not Path(args.spec).is_file():
+            what = "is not a regular file" if os.path.exists(args.spec) else "no such file"
+            raise InputError(f"--spec {output_files.quoted_path(args.spec)}: {what}")
+        plan = output_files.plan_outputs(
+            input_path=input_path, spec_path=args.spec, out=args.out, report=args.report, images=args.images,
+            picture_names=picture_names(args.solve_only), overwrite_input=args.overwrite_input)
+        return _run(args, progress, input_path, plan)
     except InputError as exc:
-        print(f"radioptimize: {exc}", file=sys.stderr)
+        print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (KeyboardInterrupt, Interrupted):
-        print("radioptimize: interrupted; no output was written", file=sys.stderr)
+        print(f"radioptimize: interrupted; {_outcome(plan)}", file=sys.stderr)
         return EXIT_INTERNAL
     except Exception:  # noqa: BLE001 - the contract: internal errors exit 1 with the traceback
         traceback.print_exc()
-        print("radioptimize: internal error (traceback above)", file=sys.stderr)
+        print(f"radioptimize: internal error (traceback above); {_outcome(plan)}", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
+        if plan is not None:
+            plan.discard()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+def _outcome(plan) -> str:
+    """What an interrupted or failed run leaves: all of its outputs, or none."""
+    if plan is not None and plan.committed:
+        return f"all {len(plan.files)} outputs had been written completely" if plan.files else "nothing to write"
+    return "no output was written"
 
 
 def _main_thread() -> bool:
@@ -173,20 +222,12 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
-def _run(args, progress: Progress) -> int:
+def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPlan) -> int:
     t_start = time.perf_counter()
+    override = spec_module.load_spec(args.spec) if args.spec is not None else None  # bad JSON: before opening
     if args.input:
-        input_path = Path(args.input).resolve()
         _open_input(input_path)
-    elif bpy.data.filepath:
-        input_path = Path(bpy.data.filepath).resolve()
-    else:
-        raise InputError("no input: give INPUT.blend (or run inside Blender with a saved file)")
-    out_path = Path(args.out).resolve() if args.out else None
-    if out_path is not None and out_path.suffix.lower() != ".blend":
-        raise InputError(f"--out {args.out}: the output must be a .blend file")
-    if args.spec and not Path(args.spec).is_file():
-        raise InputError(f"--spec {args.spec}: no such file")
+    out_path = Path(os.path.abspath(args.out)) if args.out else None
 
     ensure_registered()
     bscene = bpy.context.scene
@@ -196,8 +237,8 @@ def _run(args, progress: Progress) -> int:
     for w in warnings:
         progress.line(f"warning: {w}")
     if not engine_scene.meshes:
-        raise InputError(f"{input_path.name}: the scene has no renderable mesh objects")
-    spec = _spec_for(bscene, engine_scene, args.spec)
+        raise InputError(f"{output_files.quoted_path(input_path.name)}: the scene has no renderable mesh objects")
+    spec = _spec_for(bscene, engine_scene, args.spec, override)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
 
     study = run_study(engine_scene, spec, progress=progress.stage, on_iteration=progress.iteration,
@@ -225,17 +266,20 @@ def _run(args, progress: Progress) -> int:
     for n in notes:
         progress.line(f"note: {n}")
 
+    # Every output goes to its temporary name first; all are renamed into place together at the end.
     if out_path is not None:
-        _atomic_write(out_path, lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True,
-                                                                        compress=True))
-        progress.line(f"wrote {out_path}")
+        # A temporary name that does not exist yet: Blender's "save versions" has nothing to back up.
+        bpy.ops.wm.save_as_mainfile(filepath=str(plan.temp_for(out_path)), copy=True, compress=True)
+        test_pause("writing")
 
     perception = Perception(model, "differentiated" if spec.optimizer.get("adapt_brightness", True) else "fixed")
     pictures = {}
     if args.images:
-        pictures = _pictures(bscene, study, Path(args.images), progress)
+        pictures = _pictures(bscene, study, Path(os.path.abspath(args.images)), plan)
+        test_pause("writing")
+    report_path = None
     if args.report:
-        report_path = Path(args.report).resolve()
+        report_path = Path(os.path.abspath(args.report))
         seconds = {"extract": t_extract, "form_factors": model.seconds.get("form_factors", 0.0)
                    + model.seconds.get("direct", 0.0) + model.seconds.get("meshing", 0.0),
                    "solve": study.seconds.get("solve", 0.0), "optimize": study.seconds.get("optimize", 0.0),
@@ -256,19 +300,29 @@ def _run(args, progress: Progress) -> int:
             extra={"baseline_constraints": constraint_table(spec, study.baseline.goal_values),
                    "seed": spec.engine_settings().seed},
         )
-        _atomic_write(report_path, lambda tmp: tmp.write_text(report_module.dumps(rep), encoding="utf-8"))
+        plan.temp_for(report_path).write_text(report_module.dumps(rep), encoding="utf-8")
         html_path = report_path.with_suffix(".html")
         rel = {k: os.path.relpath(v, html_path.parent) for k, v in pictures.items()}
-        _atomic_write(html_path, lambda tmp: tmp.write_text(report_module.report_html(rep, rel), encoding="utf-8"))
-        progress.line(f"wrote {report_path} and {html_path.name}")
+        plan.temp_for(html_path).write_text(report_module.report_html(rep, rel), encoding="utf-8")
+        test_pause("writing")
+
+    written = plan.commit()
+    if out_path is not None:
+        progress.line(f"wrote {out_path}")
+    if pictures:
+        progress.line(f"wrote {len(pictures)} pictures to {Path(os.path.abspath(args.images))}")
+    if report_path is not None:
+        progress.line(f"wrote {report_path} and {report_path.with_suffix('.html').name}")
+    if not written and not args.quiet:
+        progress.line("no output asked for (--out, --report, --images): nothing was written")
     return EXIT_OK
 
 
-def _pictures(bscene, study, out_dir: Path, progress: Progress) -> dict[str, Path]:
+def _pictures(bscene, study, out_dir: Path, plan: output_files.OutputPlan) -> dict[str, Path]:
+    """The pictures of ``picture_names``, rendered to their temporary names; returns the final paths."""
     from . import pictures as pics
 
     model = study.model
-    out_dir = out_dir.resolve()
     lum = pics.luminance_of_elements(model, study.baseline_solution)
     # One lux scale for before and after, so the two maps compare.
     lux_all = np.concatenate([illuminance_lx(model.element_values(s.irradiance))
@@ -279,9 +333,10 @@ def _pictures(bscene, study, out_dir: Path, progress: Progress) -> dict[str, Pat
     if study.result is not None:
         states.append(("after", study.final_solution))
     for label, solution in states:
-        radiosity, illum = pics.render_state_pictures(bscene, model, solution, out_dir, label, exposure, lux_range)
-        out[f"{label}_radiosity"], out[f"{label}_illuminance"] = radiosity, illum
+        for name in pics.render_state_pictures(bscene, model, solution, label, exposure, lux_range,
+                                               lambda name: plan.temp_for(out_dir / name)):
+            out[name.removesuffix(".png")] = out_dir / name
     if study.result is not None:
-        out["convergence"] = pics.convergence_chart(study.result.history, out_dir / "convergence.png")
-    progress.line(f"wrote {len(out)} pictures to {out_dir}")
+        pics.convergence_chart(study.result.history, plan.temp_for(out_dir / "convergence.png"))
+        out["convergence"] = out_dir / "convergence.png"
     return out

@@ -508,8 +508,17 @@ class RADIOPT_OT_apply(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and bool(context.scene.radiopt.result_plan) and \
-            context.scene.name_full not in _ACTIVE
+        # poll_message_set: the greyed-out button's tooltip, and the error a script's call raises.
+        if context.scene is None:
+            cls.poll_message_set("No scene")
+            return False
+        if context.scene.name_full in _ACTIVE:
+            cls.poll_message_set("A job is running on this scene: wait for it or cancel it")
+            return False
+        if not context.scene.radiopt.result_plan:
+            cls.poll_message_set("No optimized design to apply: run Optimize first")
+            return False
+        return True
 
     def execute(self, context):
         bscene = context.scene
@@ -532,7 +541,13 @@ class RADIOPT_OT_revert(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and bool(context.scene.radiopt.backup)
+        if context.scene is None:
+            cls.poll_message_set("No scene")
+            return False
+        if not context.scene.radiopt.backup:  # save_backup stores "" when nothing is left
+            cls.poll_message_set("Nothing to revert: Apply has not changed this scene (or it was reverted)")
+            return False
+        return True
 
     def execute(self, context):
         bscene = context.scene

@@ -10,8 +10,6 @@ every changed render setting restored, so the scene is as it was.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import bpy
@@ -192,39 +190,24 @@ class _RenderSetup:
         return False
 
 
-def render_state_pictures(bscene, model, solution, out_dir: Path, label: str, exposure: float,
-                          lux_range: tuple[float, float]) -> list[Path]:
-    """Two PNGs for one lighting state: ``{label}_radiosity.png`` and ``{label}_illuminance.png``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def render_state_pictures(bscene, model, solution, label: str, exposure: float, lux_range: tuple[float, float],
+                          target) -> list[str]:
+    """Two PNGs for one lighting state, ``{label}_radiosity.png`` and ``{label}_illuminance.png``, each
+    written to ``target(name)`` (the caller's temporary name for it); returns the names."""
     radiance = model.element_values(solution.radiosity) / np.pi
     lux = illuminance_lx(model.element_values(solution.irradiance))
     lo, hi = lux_range
     t = (np.log10(np.maximum(lux, lo * 1e-3)) - math.log10(lo)) / (math.log10(hi) - math.log10(lo))
-    paths = []
+    names = [f"{label}_radiosity.png", f"{label}_illuminance.png"]
     with _RenderSetup(bscene, model) as setup:
         setup.picture.set_colours("Display", np.clip(radiance * exposure, 0, None))
-        p = out_dir / f"{label}_radiosity.png"
-        _render_to(setup, p)
-        paths.append(p)
+        setup.render(target(names[0]))
         # Interpolate lux at corners, then colour (so the colour scale stays exact at the legend).
         setup.picture.set_colours("FalseColour", false_colour(t))
-        p = out_dir / f"{label}_illuminance.png"
-        _render_to(setup, p)
-        add_lux_legend(p, lo, hi)
-        paths.append(p)
-    return paths
-
-
-def _render_to(setup: _RenderSetup, final: Path) -> None:
-    """Render into a temporary file beside ``final``, then rename (no partial PNG on interruption)."""
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=final.parent, prefix=".radiopt-")
-    os.close(fd)
-    try:
-        setup.render(Path(tmp))
-        os.replace(tmp, final)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        path = target(names[1])
+        setup.render(path)
+        add_lux_legend(path, lo, hi)
+    return names
 
 
 def _font(size: int):

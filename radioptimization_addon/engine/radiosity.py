@@ -8,6 +8,8 @@ directions) in a sparse solve. The optimization layer builds on exactly these tw
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -55,11 +57,65 @@ class Settings:
         return s
 
 
-def estimated_memory_gb(elements: int, settings: Settings) -> float:
-    """Upper bound of the model's memory: at most rays_per_side non-zeros per element side in F, stored as
-    float32 + int32 with its transpose and float64 working copies (~40 bytes per non-zero); measured peak
-    at 100k elements and 128 rays: 0.96 GB against 1.0 GB estimated."""
-    return 2 * elements * settings.rays_per_side * 40 / 1e9
+# Peak memory of building a model and one solve, above what the process held before, measured on
+# scripts/bench_engine.py's office (14 lights; 20k, 50k and 100k elements at 64, 128 and 256 rays per side,
+# and 2/8/14 lights at 50k): per element and form-factor non-zero (F and its transpose as float32 + int32,
+# float64 working copies in the gathering), per element (geometry, adjacency, solutions, solver spans) and
+# per element and light source (direct light). The estimate is 3% below to 16% above the measured peaks
+# (the former formula, 80 bytes per element and ray alone, was 12-37% low).
+MEMORY_BYTES_PER_NONZERO = 80
+MEMORY_BYTES_PER_ELEMENT = 1700
+MEMORY_BYTES_PER_ELEMENT_SOURCE = 70
+
+
+def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1) -> float:
+    """The model's peak memory (GB) for ``elements`` elements and ``sources`` light sources (lights and
+    emissive meshes); see the constants above. A row of F has at most one non-zero per ray and per side."""
+    nonzeros = min(int(settings.rays_per_side), 2 * int(elements))
+    per_element = (MEMORY_BYTES_PER_NONZERO * nonzeros + MEMORY_BYTES_PER_ELEMENT
+                   + MEMORY_BYTES_PER_ELEMENT_SOURCE * max(int(sources), 1))
+    return float(elements) * per_element / 1e9
+
+
+def available_memory_gb() -> float | None:
+    """Memory the OS can give this process now (GB): Linux's MemAvailable (free memory plus what the page
+    cache can release), Windows' available physical memory, elsewhere the physical memory (an upper
+    bound); None when the OS does not say."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 / 1e9
+    except (OSError, ValueError, IndexError):
+        pass
+    if sys.platform == "win32":
+        import ctypes
+
+        class MemoryStatus(ctypes.Structure):
+            _fields_ = [("length", ctypes.c_ulong), ("load", ctypes.c_ulong), ("total", ctypes.c_ulonglong),
+                        ("available", ctypes.c_ulonglong), ("page_total", ctypes.c_ulonglong),
+                        ("page_available", ctypes.c_ulonglong), ("virtual_total", ctypes.c_ulonglong),
+                        ("virtual_available", ctypes.c_ulonglong), ("extended", ctypes.c_ulonglong)]
+
+        status = MemoryStatus(length=ctypes.sizeof(MemoryStatus))
+        if ctypes.windll.kernel32.GlobalMemoryStatusEx(ctypes.byref(status)):
+            return status.available / 1e9
+        return None
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 1e9
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(elements: int, settings: Settings, sources: int) -> None:
+    """Refuse (LimitError, one line naming the settings) a model that needs more memory than is available."""
+    need, available = estimated_memory_gb(elements, settings, sources), available_memory_gb()
+    if available is not None and need > available:
+        raise LimitError(
+            f"the scene would need about {need:.1f} GB of memory ({elements:,} elements at max_element_size "
+            f"{settings.max_element_size:g} m, {settings.rays_per_side} rays per side), more than the memory "
+            f"available ({available:.1f} GB); raise max_element_size or lower rays_per_side"
+        )
 
 
 @dataclass
@@ -93,12 +149,14 @@ class RadiosityModel:
         s = self.settings
         t0 = time.perf_counter()
         estimate = estimate_elements(scene, s.max_element_size) if np.isfinite(s.max_element_size) else 0
+        sources = len(scene.lights) + sum(1 for m in scene.meshes if m.is_emissive)
         if estimate > s.max_elements:
             raise LimitError(
-                f"the scene would need about {estimate:,} elements (~{estimated_memory_gb(estimate, s):.1f} GB) at "
-                f"max_element_size {s.max_element_size:g} m, more than settings.max_elements "
+                f"the scene would need about {estimate:,} elements (~{estimated_memory_gb(estimate, s, sources):.1f} "
+                f"GB) at max_element_size {s.max_element_size:g} m, more than settings.max_elements "
                 f"({s.max_elements:,}); raise max_elements or max_element_size"
             )
+        check_memory(estimate, s, sources)
         self.elements: Elements = build_elements(scene, s.max_element_size)
         if self.elements.dropped_faces:
             self.warnings.append(

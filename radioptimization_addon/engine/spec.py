@@ -209,16 +209,67 @@ def parse_spec(data: dict, source: str = "spec") -> Spec:
     return spec
 
 
+SPEC_MAX_BYTES = 16 * 2**20  # a spec is a few kB; this keeps a wrong file (a log, an image) from being read
+JSON_MAX_DIGITS = 30  # the longest integer literal accepted (Python refuses str -> int beyond 4300 digits)
+
+
+class _JSONRefused(Exception):
+    """A JSON literal the spec refuses (non-finite or huge number, duplicate key)."""
+
+
+def _json_number(text: str):
+    digits = len(text.lstrip("-"))
+    if "." not in text and "e" not in text.lower() and digits > JSON_MAX_DIGITS:
+        raise _JSONRefused(f"an integer of {digits} digits is out of range")
+    value = float(text) if not text.lstrip("-").isdigit() else int(text)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise _JSONRefused(f"the number {text[:40]} is out of range")
+    return value
+
+
+def _json_constant(name: str):
+    raise _JSONRefused(f"{name} is not a JSON number (use a finite number)")
+
+
+def _json_object(pairs):
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            raise _JSONRefused(f"the key {json.dumps(key)} appears twice in one object")
+        out[key] = value
+    return out
+
+
+def decode_spec_json(raw: bytes, name: str):
+    """The JSON value of a spec file's bytes; any malformed input raises InputError naming the file."""
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{name}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return json.loads(text, parse_int=_json_number, parse_float=_json_number, parse_constant=_json_constant,
+                          object_pairs_hook=_json_object)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except _JSONRefused as exc:
+        raise InputError(f"{name}: {exc}") from None
+    except RecursionError:
+        raise InputError(f"{name}: the JSON is nested too deeply") from None
+
+
 def load_spec(path: str | Path) -> Spec:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            raw = f.read(SPEC_MAX_BYTES + 1)
     except OSError as exc:
         raise InputError(f"{path.name}: cannot read the spec file ({exc.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path.name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    if len(raw) > SPEC_MAX_BYTES:
+        raise InputError(f"{path.name}: larger than {SPEC_MAX_BYTES // 2**20} MB, not a spec file")
+    data = decode_spec_json(raw, path.name)
+    if not isinstance(data, dict):
+        raise InputError(f"{path.name}: a spec is a JSON object ({{\"version\": 1, ...}}), got "
+                         f"{type(data).__name__ if data is not None else 'null'}")
     try:
         return parse_spec(data)
     except InputError as exc:
