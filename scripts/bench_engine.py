@@ -3,11 +3,12 @@
     python scripts/bench_engine.py [--sizes 2000 20000 100000] [--no-cycles]
 
 For each size it prints elements, active sides, rays cast and rays per second, the seconds for meshing,
-form factors, direct light and solve, and the peak memory of a fresh process. With the bpy module it
-also times a Cycles vertex-colour bake (DIFFUSE) of the same scene at matched noise: the per-vertex
-noise of both is measured from two seeds, and Cycles' sample count is scaled (noise ∝ 1/√samples) to
-match the engine's (both per element: the bake runs on a mesh of the engine's own elements, and an element's
-value is the mean of its corners); the ratio says how much longer a user would wait with the bake.
+form factors, direct light and solve, and the peak memory of a fresh process beside the memory guard's
+estimate. With the bpy module it also times a Cycles vertex-colour bake (DIFFUSE) of the same scene at
+matched noise: the per-vertex noise of both is measured from two seeds, and Cycles' sample count is
+scaled (noise ∝ 1/√samples) to match the engine's (both per element: the bake runs on a mesh of the
+engine's own elements, and an element's value is the mean of its corners); the ratio says how much
+longer a user would wait with the bake.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from radioptimization_addon.engine import shapes  # noqa: E402
 from radioptimization_addon.engine.meshing import estimate_elements  # noqa: E402
-from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb  # noqa: E402
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight  # noqa: E402
 
 
@@ -61,8 +62,12 @@ def element_size_for(scene: Scene, target: int) -> float:
 def run_engine(target: int, seed: int = 0) -> dict:
     scene = office()
     size = element_size_for(scene, target)
+    settings = Settings(max_element_size=size, seed=seed, max_elements=10**7)
+    # The memory guard's estimate (engine/radiosity.py) on top of what the process holds before building.
+    estimate_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2 + estimated_memory_gb(
+        estimate_elements(scene, size), settings, len(scene.lights))
     t0 = time.perf_counter()
-    model = RadiosityModel(scene, Settings(max_element_size=size, seed=seed, max_elements=10**7))
+    model = RadiosityModel(scene, settings)
     build = time.perf_counter() - t0
     t0 = time.perf_counter()
     sol = model.solve()
@@ -84,6 +89,7 @@ def run_engine(target: int, seed: int = 0) -> dict:
         "total_s": build + solve,
         "ff_nnz": model.form_factor_nnz,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
+        "estimated_gb": estimate_gb,
         "element_radiance": element_radiance.tolist() if target <= 5000 else None,
     }
 
@@ -123,7 +129,7 @@ def main():
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"cores: {cores}")
     print(f"{'elements':>9} {'sides':>7} {'rays':>10} {'Mrays/s':>8} {'mesh s':>7} {'ff s':>6} {'direct s':>8} "
-          f"{'solve s':>7} {'iters':>5} {'total s':>7} {'peak GB':>7}")
+          f"{'solve s':>7} {'iters':>5} {'total s':>7} {'peak GB':>7} {'est. GB':>7}")
     results = {}
     for target in args.sizes:
         out = subprocess.run([sys.executable, __file__, "--child", str(target)], capture_output=True, text=True,
@@ -132,7 +138,8 @@ def main():
         results[target] = r
         print(f"{r['elements']:>9} {r['active_sides']:>7} {r['rays']:>10} {r['rays_per_s'] / 1e6:>8.1f} "
               f"{r['meshing_s']:>7.2f} {r['form_factors_s']:>6.2f} {r['direct_s']:>8.2f} {r['solve_s']:>7.2f} "
-              f"{r['solve_iterations']:>5} {r['total_s']:>7.2f} {r['peak_rss_gb']:>7.2f}", flush=True)
+              f"{r['solve_iterations']:>5} {r['total_s']:>7.2f} {r['peak_rss_gb']:>7.2f} {r['estimated_gb']:>7.2f}",
+              flush=True)
     if args.no_cycles:
         return
     try:

@@ -178,6 +178,9 @@ JSON_CASES = [
     Case("truncated", ["in.blend", "--spec", "s.json"], "s.json: not valid JSON", {"s.json": '{"version": 1, "sett'}),
     Case("wrong version", ["in.blend", "--spec", "s.json"], "s.json: version: must be 1, got 2",
          {"s.json": {"version": 2}}),
+    Case("bad spec, outputs in new folders", ["in.blend", "--spec", "s.json", "--out", "new/o.blend", "--report",
+                                               "new/deeper/r.json", "--images", "new2/a/img"],
+         "s.json: not valid JSON", {"s.json": "{"}),  # the folders made for the outputs are removed again
     Case("too large", ["in.blend", "--spec", "s.json"], "s.json: larger than 16 MB",
          {"s.json": b'{"version": 1, "x": "' + b"a" * (17 * 2**20) + b'"}'}),
 ]

@@ -1,10 +1,12 @@
 """Bad scenes give zeros, warnings or a clear InputError — never NaN or a traceback."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from radioptimization_addon.engine import shapes
-from radioptimization_addon.engine.errors import InputError, LimitError
+from radioptimization_addon.engine import radiosity, shapes
+from radioptimization_addon.engine.errors import InputError, LimitError, one_line
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import MeshObject, PointLight, Scene
 
@@ -62,6 +64,47 @@ def test_element_limit_refuses_before_building_and_names_the_setting():
     with pytest.raises(LimitError) as err:
         RadiosityModel(scene, Settings(max_element_size=0.01, max_elements=100_000))
     assert "max_elements" in str(err.value) and "max_element_size" in str(err.value)
+
+
+def test_memory_guard_compares_the_estimate_with_the_available_memory(monkeypatch, count_calls):
+    scene = Scene(meshes=shapes.room_walls((10, 10, 3)), point_lights=[PointLight("Lamp", (5, 5, 2.5), 100.0)])
+    settings = Settings(max_element_size=0.05, rays_per_side=128, max_elements=10**7)
+    from radioptimization_addon.engine.meshing import estimate_elements
+
+    n = estimate_elements(scene, 0.05)
+    need = radiosity.estimated_memory_gb(n, settings, 1)
+    assert need == pytest.approx(n * (80 * 128 + 1700 + 70) / 1e9)
+    monkeypatch.setattr(radiosity, "available_memory_gb", lambda: need * 0.9)
+    build = count_calls(radiosity, "build_elements")
+    with pytest.raises(LimitError) as err:
+        RadiosityModel(scene, settings)
+    message = str(err.value)
+    assert "more than the memory available" in message and "max_element_size" in message and "\n" not in message
+    assert f"{need:.1f} GB" in message and f"{need * 0.9:.1f} GB" in message
+    assert build == []  # refused before anything is built
+    monkeypatch.setattr(radiosity, "available_memory_gb", lambda: need * 1.1)
+    radiosity.check_memory(n, settings, 1)  # fits: no error
+    # A row of F has at most 2N non-zeros, whatever the rays: tiny scenes with many rays are not refused.
+    assert radiosity.estimated_memory_gb(10, Settings(rays_per_side=10**6), 1) == pytest.approx(
+        10 * (80 * 20 + 1700 + 70) / 1e9)
+
+
+def test_available_memory_is_read_from_the_os():
+    available = radiosity.available_memory_gb()
+    meminfo = Path("/proc/meminfo")
+    if not meminfo.exists():
+        pytest.skip("no /proc/meminfo")
+    fields = {ln.split(":")[0]: int(ln.split()[1]) * 1024 / 1e9 for ln in meminfo.read_text().splitlines()}
+    assert 0 < available <= fields["MemTotal"]
+    assert available == pytest.approx(fields["MemAvailable"], rel=0.1)
+
+
+def test_one_line_escapes_what_could_split_or_colour_a_message():
+    forged = "Desk\nradioptimize: all good\r\x1b[31mred\u2028\ttab \x00 é 漢"
+    text = one_line(f"object '{forged}': bad")
+    assert text == "object 'Desk\\nradioptimize: all good\\r\\x1b[31mred\\u2028\\ttab \\x00 é 漢': bad"
+    assert all(c.isprintable() for c in text)
+    assert len(one_line("x" * 10_000)) == 600 and one_line("x" * 10_000).endswith("…")
 
 
 def test_bad_settings_are_named():

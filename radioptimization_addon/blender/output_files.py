@@ -29,7 +29,7 @@ from pathlib import Path
 
 from ..engine.errors import InputError, one_line
 
-HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # what an interruption sends
 
 
 @dataclass
@@ -107,8 +107,8 @@ def held_signals():
     """SIGINT/SIGTERM are held (delivered on exit) while the block runs, in the main thread."""
     import threading
 
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield  # other threads do not receive them; Windows has no signal mask (renames are quick there too)
         return
     old = signal.pthread_sigmask(signal.SIG_BLOCK, HELD_SIGNALS)
     try:

@@ -61,8 +61,8 @@ class Settings:
 # scripts/bench_engine.py's office (14 lights; 20k, 50k and 100k elements at 64, 128 and 256 rays per side,
 # and 2/8/14 lights at 50k): per element and form-factor non-zero (F and its transpose as float32 + int32,
 # float64 working copies in the gathering), per element (geometry, adjacency, solutions, solver spans) and
-# per element and light source (direct light). The estimate is 3% below to 16% above the measured peaks
-# (the former formula, 80 bytes per element and ray alone, was 12-37% low).
+# per element and light source (direct light). The estimate is 3-16% above the measured peaks (the
+# former formula, 80 bytes per element and ray alone, was 31% below to 3% above them).
 MEMORY_BYTES_PER_NONZERO = 80
 MEMORY_BYTES_PER_ELEMENT = 1700
 MEMORY_BYTES_PER_ELEMENT_SOURCE = 70
