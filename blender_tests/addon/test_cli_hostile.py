@@ -343,6 +343,10 @@ def _interrupt_at(tmp_path, stage, sig, extra_args):
     else:
         proc.wait(timeout=TIMEOUT)
         pytest.fail("the run never reached the pause: " + "".join(seen)[-3000:])
+    during = listing(tmp_path)
+    assert not {"o.blend", "r.json", "r.html", "img/before_radiosity.png"} & during  # nothing final before the end
+    if stage == "writing":  # some outputs are written by now, under their temporary names
+        assert any(".radiopt-tmp." in name for name in during), during
     proc.send_signal(sig)
     rest = proc.communicate(timeout=TIMEOUT)[1]
     lines = message_lines(rest)
