@@ -14,6 +14,7 @@ exist and that the message says which.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -22,6 +23,7 @@ import signal
 import stat
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -328,7 +330,7 @@ def test_overwrite_input_is_asked_for_and_replaces_it_whole(tmp_path):
 # ------------------------------------------------------------------------------------------- signals
 
 
-def _interrupt_at(tmp_path, stage, sig, extra_args):
+def _interrupt_at(tmp_path, stage, sig, extra_args, repeat=False):
     shutil.copyfile(SAMPLE, tmp_path / "in.blend")
     (tmp_path / "s.json").write_text(json.dumps(OPTIMIZE))
     before_hash, before_files = digest(tmp_path / "in.blend"), listing(tmp_path)
@@ -348,6 +350,11 @@ def _interrupt_at(tmp_path, stage, sig, extra_args):
     if stage == "writing":  # some outputs are written by now, under their temporary names
         assert any(".radiopt-tmp." in name for name in during), during
     proc.send_signal(sig)
+    if repeat:  # pressed again while the run cleans up: ignored, the cleanup finishes
+        for _ in range(20):
+            time.sleep(0.01)
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(sig)
     rest = proc.communicate(timeout=TIMEOUT)[1]
     lines = message_lines(rest)
     assert proc.returncode == 1, rest
@@ -360,12 +367,12 @@ def _interrupt_at(tmp_path, stage, sig, extra_args):
 ALL_OUTPUTS = ["--out", "o.blend", "--report", "r.json", "--images", "img"]
 
 
-@pytest.mark.parametrize("stage, sig, args", [
-    ("form_factors", signal.SIGTERM, ALL_OUTPUTS),
-    ("optimize", signal.SIGINT, ALL_OUTPUTS),
-    ("writing", signal.SIGTERM, ALL_OUTPUTS),  # the .blend is saved (to its temporary name) by then
-    ("writing", signal.SIGINT, ["--report", "r.json", "--images", "img"]),  # the pictures are rendered
-], ids=["SIGTERM in form factors", "SIGINT while optimizing", "SIGTERM after the .blend",
-        "SIGINT after the pictures"])
-def test_interrupted_run_leaves_none_of_its_outputs(tmp_path, stage, sig, args):
-    _interrupt_at(tmp_path, stage, sig, args)
+@pytest.mark.parametrize("stage, sig, args, repeat", [
+    ("form_factors", signal.SIGTERM, ALL_OUTPUTS, False),
+    ("optimize", signal.SIGINT, ALL_OUTPUTS, True),
+    ("writing", signal.SIGTERM, ALL_OUTPUTS, False),  # the .blend is saved (to its temporary name) by then
+    ("writing", signal.SIGINT, ["--report", "r.json", "--images", "img"], True),  # the pictures are rendered
+], ids=["SIGTERM in form factors", "SIGINT x4 while optimizing", "SIGTERM after the .blend",
+        "SIGINT x4 after the pictures"])
+def test_interrupted_run_leaves_none_of_its_outputs(tmp_path, stage, sig, args, repeat):
+    _interrupt_at(tmp_path, stage, sig, args, repeat)

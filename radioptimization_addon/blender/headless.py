@@ -177,7 +177,9 @@ def run(argv: list[str]) -> int:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     progress = Progress(args.quiet)
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupted) if _main_thread() else None
+    _Interruption.seen = False
+    old_handlers = ({sig: signal.signal(sig, _raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
+                    if _main_thread() else {})
     plan = None
     try:
         input_path = _input_path(args)
@@ -201,8 +203,10 @@ def run(argv: list[str]) -> int:
     finally:
         if plan is not None:
             plan.discard()
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            # After an interruption the process is ending: more signals must not interrupt its exit
+            # (Blender's own atexit clean-up would print a KeyboardInterrupt traceback).
+            signal.signal(sig, signal.SIG_IGN if _Interruption.seen else handler)
 
 
 def _outcome(plan) -> str:
@@ -218,7 +222,16 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+class _Interruption:
+    seen = False
+
+
 def _raise_interrupted(signum, frame):
+    # The first SIGINT/SIGTERM stops the run; more of them (Ctrl-C pressed again) while it cleans up and
+    # prints its message are ignored, so the cleanup finishes.
+    if _Interruption.seen:
+        return
+    _Interruption.seen = True
     raise Interrupted()
 
 
