@@ -376,3 +376,27 @@ ALL_OUTPUTS = ["--out", "o.blend", "--report", "r.json", "--images", "img"]
         "SIGINT x4 after the pictures"])
 def test_interrupted_run_leaves_none_of_its_outputs(tmp_path, stage, sig, args, repeat):
     _interrupt_at(tmp_path, stage, sig, args, repeat)
+
+
+def test_a_rename_that_fails_at_the_end_takes_back_the_outputs_already_renamed(tmp_path):
+    """While the run writes, a folder appears where the report goes: the final renames fail at the report,
+    after the .blend and the pictures were renamed; those are removed again and the message says so."""
+    shutil.copyfile(SAMPLE, tmp_path / "in.blend")
+    (tmp_path / "s.json").write_text(json.dumps(OPTIMIZE))
+    before_hash, before_files = digest(tmp_path / "in.blend"), listing(tmp_path)
+    resume = tmp_path.parent / f"{tmp_path.name}.resume"  # outside the listed folder
+    env = dict(os.environ, RADIOPTIMIZE_TEST_PAUSE="writing", RADIOPTIMIZE_TEST_RESUME=str(resume))
+    proc = subprocess.Popen([sys.executable, str(CLI), "in.blend", "--spec", "s.json", *ALL_OUTPUTS],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=tmp_path, env=env)
+    for line in proc.stderr:
+        if line.startswith("radioptimize: test pause at writing"):
+            break
+    (tmp_path / "r.json").mkdir()
+    resume.write_text("")
+    rest = proc.communicate(timeout=TIMEOUT)[1]
+    lines = message_lines(rest)
+    assert proc.returncode == 2, rest
+    assert lines == [f"radioptimize: --report {tmp_path / 'r.json'}: cannot be written (Is a directory); "
+                     "no output was written"], rest
+    assert digest(tmp_path / "in.blend") == before_hash
+    assert listing(tmp_path) == before_files | {"r.json/"}

@@ -12,7 +12,8 @@ interruption or failure removes them all; the final message says which happened.
 
 Test hook: with ``RADIOPTIMIZE_TEST_PAUSE=STAGE`` in the environment (STAGE one of ``PAUSE_STAGES``) the
 run prints ``radioptimize: test pause at STAGE`` on stderr when it reaches that stage and sleeps (up to
-``PAUSE_SECONDS``) so a test can send a signal at a known moment. Unset, it costs one dict lookup.
+``PAUSE_SECONDS``, or until the file named by ``RADIOPTIMIZE_TEST_RESUME`` exists) so a test can send a
+signal, or change the files, at a known moment. Unset, it costs one dict lookup.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from . import output_files, writeback
 from .extract import extract_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
-PAUSE_ENV, PAUSE_STAGES, PAUSE_SECONDS = "RADIOPTIMIZE_TEST_PAUSE", ("form_factors", "optimize", "writing"), 120
+PAUSE_ENV, RESUME_ENV = "RADIOPTIMIZE_TEST_PAUSE", "RADIOPTIMIZE_TEST_RESUME"
+PAUSE_STAGES, PAUSE_SECONDS = ("form_factors", "optimize", "writing"), 120
 
 
 class Interrupted(Exception):
@@ -83,8 +85,8 @@ def test_pause(stage: str) -> None:
         return
     _paused.add(stage)
     print(f"radioptimize: test pause at {stage}", file=sys.stderr, flush=True)
-    deadline = time.monotonic() + PAUSE_SECONDS
-    while time.monotonic() < deadline:
+    deadline, resume = time.monotonic() + PAUSE_SECONDS, os.environ.get(RESUME_ENV)
+    while time.monotonic() < deadline and not (resume and os.path.exists(resume)):
         time.sleep(0.05)
 
 

@@ -69,10 +69,9 @@ class OutputPlan:
                     os.replace(f.temp, f.path)
                     done.append(f)
             except OSError as exc:
-                for f in done:
+                for renamed in done:  # all or none: take back what was already renamed
                     with contextlib.suppress(OSError):
-                        os.remove(f.path)
-                self.committed = False
+                        os.remove(renamed.path)
                 raise InputError(f"{f.label} {quoted_path(f.path)}: cannot be written ({exc.strerror}); "
                                  "no output was written") from None
             for f in done:
