@@ -255,9 +255,13 @@ def _check_placement(kind: str, name: str, matrix: np.ndarray, points: np.ndarra
                          f"the engine can mesh (check its scale {_scale_text(matrix)} and the unit scale {scale:g})")
 
 
-def _check_area(name: str, local: np.ndarray, world: np.ndarray, tris: np.ndarray, matrix: np.ndarray) -> None:
+def _check_area(name: str, local: np.ndarray, world: np.ndarray, tris: np.ndarray, matrix: np.ndarray,
+                scale: float) -> None:
     """A mesh whose faces have area but lose all of it to the object's transform (zero scale) cannot
     be meshed: bad input naming the object."""
+    if np.linalg.svd(matrix[:3, :3] * scale, compute_uv=False)[-1] >= 1e-3:
+        return  # no axis shrunk below 1/1000: areas shrink by at most 10⁻⁶, nothing to look at
+
     def doubled_areas(points):
         t = points[tris]
         return np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
@@ -347,7 +351,7 @@ class _Extractor:
         with np.errstate(all="ignore"):
             world = _world(co, matrix, self.scale)
         _check_placement("object", name, matrix, world, self.scale)
-        _check_area(name, co, world, corner_vertex[tris], matrix)
+        _check_area(name, co, world, corner_vertex[tris], matrix, self.scale)
         self.meshes.append((
             MeshObject(
                 name=name,

@@ -34,7 +34,7 @@ HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # what an interruption sends
 
 @dataclass
 class PlannedFile:
-    label: str  # how the user named it, e.g. "--out" or "the HTML report of --report"
+    label: str  # what it is to the user, e.g. "--out" or "the HTML report of --report"
     path: Path  # absolute; the last component not resolved (a link there is replaced, not followed)
     temp: Path | None = None  # where the run writes it until commit
 
@@ -177,7 +177,7 @@ def plan_outputs(*, input_path: Path | None, spec_path: str | None, out: str | N
         if html == p:
             raise InputError(f"--report {quoted_path(report)}: the HTML report is written beside the JSON "
                              f"report as {quoted_path(html.name)}, the same file; give the report a .json name")
-        files.append(PlannedFile(f"the HTML report of --report ({quoted_path(html.name)})", html))
+        files.append(PlannedFile("the HTML report of --report", html))
     image_dir = None
     if images is not None:
         image_dir = _absolute("--images", images)
@@ -185,7 +185,7 @@ def plan_outputs(*, input_path: Path | None, spec_path: str | None, out: str | N
         if st is not None and not image_dir.is_dir():
             raise InputError(f"--images {quoted_path(images)}: is a file, not a folder")
         for name in picture_names:
-            files.append(PlannedFile(f"--images picture {name}", image_dir / name))
+            files.append(PlannedFile("the --images picture", image_dir / name))
 
     for f in files:
         st = _lstat(f.path)
