@@ -23,8 +23,8 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import radioptimization_addon  # noqa: E402
-from radioptimization_addon.blender import job as job_module  # noqa: E402
 from radioptimization_addon.blender import live_preview  # noqa: E402
+from radioptimization_addon.blender.session import SESSION  # noqa: E402
 
 
 def grid(name, origin, u, v, nu, nv, material):
@@ -109,7 +109,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
         baseline = time.perf_counter() - t0
-        entry = job_module.cached(scene)
+        entry = SESSION.cached(scene)
         corners = sum(c.shape[1] for c in entry.basis.corner.values())
         print(f"elements {entry.model.elements.count:,}, corners {corners:,}, sources {len(entry.model.sources)}, "
               f"baseline {baseline:.2f} s (incl. influence factors)")
@@ -133,7 +133,7 @@ def main(argv=None):
         print(f"through the depsgraph handler: {trip_ms:.2f} ms median per update")
         print(f"target <= 30 ms: {'met' if max(own_ms, trip_ms) <= 30 else 'NOT met'}")
     finally:
-        job_module.forget()
+        SESSION.forget()
         radioptimization_addon.unregister()
 
 

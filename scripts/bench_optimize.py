@@ -50,6 +50,7 @@ from radioptimization_addon.engine import shapes  # noqa: E402
 from radioptimization_addon.engine.optimize import build_problem, optimize  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight  # noqa: E402
+from radioptimization_addon.engine.spec import parse_sections  # noqa: E402
 
 ROOM = (8.0, 6.0, 3.0)
 DESKS = [(1.2 + 2.4 * i, 1.0 + 2.8 * j) for i in range(3) for j in range(2)]  # desk corners (x, y)
@@ -134,7 +135,7 @@ def timed(fn, repeat=3):
 def run_optimization(model, method, max_iterations, power_only=False):
     free, goals, constraints = spec(power_only)
     t0 = time.perf_counter()
-    problem = build_problem(model, free, goals, constraints)
+    problem = build_problem(model, parse_sections(free, goals, constraints))
     result = optimize(problem, method=method, max_iterations=max_iterations)
     seconds = time.perf_counter() - t0
     label = "power-only" if power_only else "full"
@@ -186,7 +187,7 @@ def main(argv=None) -> int:
     )
 
     free, goals, constraints = spec(power_only=False)
-    problem = build_problem(model, free, goals, constraints)
+    problem = build_problem(model, parse_sections(free, goals, constraints))
     v = problem.variables
     figures["variables"] = v.size
     x = v.from_unit(np.clip(v.to_unit(v.initial) + 0.05, 0.0, 1.0))

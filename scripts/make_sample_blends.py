@@ -214,10 +214,11 @@ SAMPLES = {"conference_room": conference_room, "open_office": open_office, "corn
 def store_spec_in_scene(spec: dict) -> None:
     """Fill the add-on's properties from the spec, so the scene optimizes out of the box in the panel."""
     sys.path.insert(0, str(ROOT))
-    from radioptimization_addon.blender import spec_properties
+    from radioptimization_addon.blender import problem_properties
+    from radioptimization_addon.engine.spec import parse_spec
 
-    spec_properties.ensure_registered()
-    spec_properties.spec_to_scene(bpy.context.scene, spec)
+    problem_properties.ensure_registered()
+    problem_properties.problem_to_scene(bpy.context.scene, parse_spec(spec))
 
 
 def main(names=None):

@@ -21,7 +21,7 @@ import bpy  # noqa: E402
 import cycles_bake as cb  # noqa: E402
 
 import radioptimization_addon  # noqa: E402
-from radioptimization_addon.blender import job as job_module  # noqa: E402
+from radioptimization_addon.blender.session import SESSION  # noqa: E402
 
 ROOM = (3.0, 3.0, 2.5)
 
@@ -35,7 +35,7 @@ def addon():
     scene.radiopt.max_element_size = 0.5
     scene.radiopt.rays_per_side = 64
     yield scene
-    job_module.forget()
+    SESSION.forget()
     radioptimization_addon.unregister()
 
 

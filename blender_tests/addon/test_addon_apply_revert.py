@@ -19,8 +19,8 @@ import bpy  # noqa: E402
 import cycles_bake as cb  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
-from radioptimization_addon.blender import job as job_module  # noqa: E402
-from radioptimization_addon.blender import writeback  # noqa: E402
+from radioptimization_addon.blender import color_attributes  # noqa: E402
+from radioptimization_addon.blender.worker import Worker  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 
 pytestmark = pytest.mark.bpy
@@ -184,7 +184,7 @@ def test_cancel_mid_run_leaves_a_consistent_scene(addon, monkeypatch):
     scene = addon
     objs = design_scene(scene, emissive=False)
     before = snapshot()
-    plain = job_module.Worker.report
+    plain = Worker.report
     seen = []
 
     def report(self, kind, **data):  # Esc after the second iteration
@@ -194,18 +194,18 @@ def test_cancel_mid_run_leaves_a_consistent_scene(addon, monkeypatch):
                 self.cancel()
         return plain(self, kind, **data)
 
-    monkeypatch.setattr(job_module.Worker, "report", report)
+    monkeypatch.setattr(Worker, "report", report)
     assert bpy.ops.radiopt.optimize() == {"FINISHED"}
     monkeypatch.undo()
     st = scene.radiopt.status
     assert seen == [1, 2] and not st.running and st.has_result and "Cancelled" in st.message
     assert diff(before, snapshot()) == []  # optimizing (even cancelled) changes no scene value
     # The stored design is the one whose colours are shown: applying it and solving agrees.
-    shown = {n: writeback.read_corner_colors(o.data) for n, o in objs.items() if o.type == "MESH"}
+    shown = {n: color_attributes.read_corner_colors(o.data) for n, o in objs.items() if o.type == "MESH"}
     assert bpy.ops.radiopt.apply() == {"FINISHED"}
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
     for name, colors in shown.items():
-        np.testing.assert_allclose(writeback.read_corner_colors(objs[name].data), colors, rtol=1e-4, atol=1e-7)
+        np.testing.assert_allclose(color_attributes.read_corner_colors(objs[name].data), colors, rtol=1e-4, atol=1e-7)
     assert bpy.ops.radiopt.revert() == {"FINISHED"}
     assert diff(before, snapshot()) == []
 
@@ -222,7 +222,7 @@ def test_after_apply_cycles_agrees_with_the_prediction(addon):
     spot = next(e for e in plan["lights"] if e["object"] == "Spot")
     assert spot["kind"] == "spot" and spot["strength"] > 0  # the spot is part of the design
     meshes = [o for o in objs.values() if o.type == "MESH"]
-    predicted = {o.name: writeback.read_corner_colors(o.data) for o in meshes}
+    predicted = {o.name: color_attributes.read_corner_colors(o.data) for o in meshes}
     assert bpy.ops.radiopt.apply() == {"FINISHED"}
     scenes.configure_bounces()
     baked = cb.bake_diffuse(meshes, samples=64)

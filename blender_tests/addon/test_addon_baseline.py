@@ -16,9 +16,13 @@ import addon_scenes as scenes  # noqa: E402
 import bpy  # noqa: E402
 import cycles_bake as cb  # noqa: E402
 
-from radioptimization_addon.blender import job as job_module  # noqa: E402
-from radioptimization_addon.blender import live_preview, writeback  # noqa: E402
+from radioptimization_addon.blender import (
+    color_attributes,  # noqa: E402
+    live_preview,  # noqa: E402
+    stats,  # noqa: E402
+)
 from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
+from radioptimization_addon.blender.session import SESSION  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
 
@@ -70,14 +74,14 @@ def test_baseline_writes_engine_radiance_and_agrees_with_cycles(addon):
     assert desk.illuminance_avg > 0 and desk.luminance_avg > 0 and desk.brightness_avg > 0
     st = scene.radiopt.status
     assert st.elements > 0 and st.total_power == pytest.approx(300.0) and "Baseline" in st.message
-    assert writeback.result_objects() == []  # no result meshes unless asked for
+    assert color_attributes.result_objects() == []  # no result meshes unless asked for
 
     # Cycles: DIFFUSE bake (direct + indirect + colour) to another corner attribute, black world.
     scenes.configure_bounces()
     baked = cb.bake_diffuse(list(objs.values()), samples=128)
     errors = {}
     for name, obj in objs.items():
-        ours = writeback.read_corner_colors(obj.data)
+        ours = color_attributes.read_corner_colors(obj.data)
         errors[name] = abs(luminance(ours).mean() / luminance(baked[name]).mean() - 1.0)
     assert max(errors.values()) < 0.05, errors
 
@@ -95,7 +99,8 @@ def test_viewport_switches_to_attribute_colors(addon):
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
     assert all(s.shading.type == "MATERIAL" for s in spaces)
     assert bpy.ops.radiopt.show_colors() == {"FINISHED"}
-    assert all(s.shading.type == "SOLID" and s.shading.color_type == writeback.ATTRIBUTE_COLOR_TYPE for s in spaces)
+    attribute = color_attributes.ATTRIBUTE_COLOR_TYPE
+    assert all(s.shading.type == "SOLID" and s.shading.color_type == attribute for s in spaces)
 
 
 def test_modifier_changing_corners_uses_a_result_mesh(addon):
@@ -111,12 +116,12 @@ def test_modifier_changing_corners_uses_a_result_mesh(addon):
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
     assert desk.data.color_attributes.get("Radiosity") is None  # not written: corners do not match
     assert len(desk.data.loops) == corners
-    results = writeback.result_objects()
-    assert [o[writeback.RESULT_TAG] for o in results] == ["Desk"]
+    results = color_attributes.result_objects()
+    assert [o[color_attributes.RESULT_TAG] for o in results] == ["Desk"]
     res = results[0]
-    assert res.users_collection[0].name == writeback.RESULTS_COLLECTION
+    assert res.users_collection[0].name == color_attributes.RESULTS_COLLECTION
     assert res.hide_render and not res.radiopt.include
-    colors = writeback.read_corner_colors(res.data)
+    colors = color_attributes.read_corner_colors(res.data)
     assert colors is not None and np.all(colors >= 0) and colors.max() > 0
     assert objs["Floor"].data.color_attributes.get("Radiosity") is not None
 
@@ -124,7 +129,7 @@ def test_modifier_changing_corners_uses_a_result_mesh(addon):
     scene.radiopt.show_results_collection = True
     n_elements = scene.radiopt.status.elements
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
-    assert sorted(o[writeback.RESULT_TAG] for o in writeback.result_objects()) == sorted(objs)
+    assert sorted(o[color_attributes.RESULT_TAG] for o in color_attributes.result_objects()) == sorted(objs)
     assert scene.radiopt.status.elements == n_elements
 
 
@@ -135,7 +140,7 @@ def test_live_preview_follows_light_power(addon):
     spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 200.0, spot_size=np.radians(60))
     spot.rotation_euler = (np.radians(30), 0, np.radians(-45))
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
-    entry = job_module.cached(scene)
+    entry = SESSION.cached(scene)
     assert entry is not None and entry.basis is not None
 
     lamp.data.energy = 120.0
@@ -145,16 +150,16 @@ def test_live_preview_follows_light_power(addon):
     elapsed = time.perf_counter() - t0
     expected = engine_corners(scene)
     for name, obj in objs.items():
-        np.testing.assert_allclose(writeback.read_corner_colors(obj.data), expected[name], rtol=2e-4, atol=1e-6,
+        np.testing.assert_allclose(color_attributes.read_corner_colors(obj.data), expected[name], rtol=2e-4, atol=1e-6,
                                    err_msg=name)
     assert live_preview.last_update_ms > 0 and elapsed < 1.0
-    assert scene.radiopt.status.total_power == pytest.approx(job_module.total_power(entry.model, entry.strengths *
+    assert scene.radiopt.status.total_power == pytest.approx(stats.total_power(entry.model, entry.strengths *
                                                                                     [120 / 300, 450 / 200]))
 
     # Moving a light makes the cached model stale: colours stay, the status says why.
-    snapshot = writeback.read_corner_colors(objs["Floor"].data)
+    snapshot = color_attributes.read_corner_colors(objs["Floor"].data)
     lamp.location.x += 0.5
     lamp.data.energy = 10.0
     bpy.context.view_layer.update()
     assert entry.stale and "moved" in scene.radiopt.status.message
-    np.testing.assert_array_equal(writeback.read_corner_colors(objs["Floor"].data), snapshot)
+    np.testing.assert_array_equal(color_attributes.read_corner_colors(objs["Floor"].data), snapshot)

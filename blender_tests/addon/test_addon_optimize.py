@@ -16,9 +16,14 @@ import addon_scenes as scenes  # noqa: E402
 import bpy  # noqa: E402
 import cycles_bake as cb  # noqa: E402
 
+from radioptimization_addon.blender import (
+    color_attributes,  # noqa: E402
+    operators,  # noqa: E402
+)
 from radioptimization_addon.blender import job as job_module  # noqa: E402
-from radioptimization_addon.blender import operators, writeback  # noqa: E402
 from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
+from radioptimization_addon.blender.session import SESSION  # noqa: E402
+from radioptimization_addon.blender.worker import Worker  # noqa: E402
 from radioptimization_addon.engine.photometry import illuminance_lx  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
 
@@ -94,12 +99,12 @@ def test_known_optimum_in_background(addon, method):
     assert lamp.data.energy == 100.0  # Optimize does not change the scene; Apply does
 
     # The colours shown are those of the optimized design: a baseline of the applied scene agrees.
-    shown = {n: writeback.read_corner_colors(o.data) for n, o in objs.items()}
+    shown = {n: color_attributes.read_corner_colors(o.data) for n, o in objs.items()}
     assert bpy.ops.radiopt.apply() == {"FINISHED"}
     assert lamp.data.energy == pytest.approx(light["strength"], rel=1e-6)
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
     for name, obj in objs.items():
-        np.testing.assert_allclose(writeback.read_corner_colors(obj.data), shown[name], rtol=1e-4, atol=1e-7)
+        np.testing.assert_allclose(color_attributes.read_corner_colors(obj.data), shown[name], rtol=1e-4, atol=1e-7)
     assert scene.radiopt.goals[0].achieved == pytest.approx(goal.achieved, rel=1e-4)
 
 
@@ -107,7 +112,7 @@ def test_worker_thread_hands_iterations_to_the_main_thread(addon):
     scene = addon
     objs, lamp = one_lamp_desk(scene)
     job = job_module.gather(bpy.context, optimize=True)
-    worker = job_module.Worker(operators._optimize_target(job))  # a real thread, as in the UI
+    worker = Worker(operators._optimize_target(job))  # a real thread, as in the UI
     worker.start()
     worker.thread.join(timeout=60)
     assert not worker.alive
@@ -129,7 +134,7 @@ def test_cancel_keeps_the_best_design_so_far(addon):
     scene = addon
     desk_with_a_free_spot(scene)
     job = job_module.gather(bpy.context, optimize=True)
-    worker = job_module.Worker(operators._optimize_target(job), synchronous=True)
+    worker = Worker(operators._optimize_target(job), synchronous=True)
     seen = []
     plain = worker.report
 
@@ -149,8 +154,8 @@ def test_cancel_keeps_the_best_design_so_far(addon):
     assert result.objective <= min(seen) + 1e-9 or not result.feasible
 
     # A cancel while the model is built (form factors) ends without a result and changes nothing.
-    worker = job_module.Worker(operators._optimize_target(job), synchronous=True)
-    job_module.forget()
+    worker = Worker(operators._optimize_target(job), synchronous=True)
+    SESSION.forget()
     worker.cancel()
     worker.start()
     assert [m.kind for m in worker.drain()] == ["cancelled"]
@@ -169,7 +174,7 @@ def test_modal_loop_with_a_worker_thread_and_escape(addon, monkeypatch):
     objs, _, _ = desk_with_a_free_spot(scene)
     scene.radiopt.max_iterations = 40
 
-    plain = job_module.Worker.report
+    plain = Worker.report
 
     def slow_report(self, kind, **data):  # leave the main thread time to see each iteration
         plain(self, kind, **data)
@@ -178,7 +183,7 @@ def test_modal_loop_with_a_worker_thread_and_escape(addon, monkeypatch):
 
             time.sleep(0.05)
 
-    monkeypatch.setattr(job_module.Worker, "report", slow_report)
+    monkeypatch.setattr(Worker, "report", slow_report)
 
     class Modal(operators._JobOperator):
         _start_message = operators.RADIOPT_OT_optimize._start_message
@@ -197,18 +202,18 @@ def test_modal_loop_with_a_worker_thread_and_escape(addon, monkeypatch):
     op = Modal()
     op._job = op._make_job(bpy.context)
     op._scene_name = scene.name_full
-    op._worker = job_module.Worker(op._target(bpy.context))
-    operators._ACTIVE[op._scene_name] = op._worker
+    op._worker = Worker(op._target(bpy.context))
+    SESSION.workers[op._scene_name] = op._worker
     scene.radiopt.status.running = True
     op._worker.start()
     assert op.modal(bpy.context, _Event("MOUSEMOVE")) == {"PASS_THROUGH"}
-    desk_before = writeback.read_corner_colors(objs["Desk"].data)
+    desk_before = color_attributes.read_corner_colors(objs["Desk"].data)
     result, iterations_seen, pressed = None, 0, False
     for _ in range(3000):
         result = op.modal(bpy.context, _Event("TIMER"))
         if scene.radiopt.status.iteration > 0 and not pressed:
             iterations_seen = scene.radiopt.status.iteration
-            assert writeback.read_corner_colors(objs["Desk"].data) is not None  # colours of that iteration
+            assert color_attributes.read_corner_colors(objs["Desk"].data) is not None  # colours of that iteration
             assert op.modal(bpy.context, _Event("ESC")) == {"RUNNING_MODAL"}
             pressed = True
         if result != {"RUNNING_MODAL"}:
@@ -218,7 +223,7 @@ def test_modal_loop_with_a_worker_thread_and_escape(addon, monkeypatch):
     st = scene.radiopt.status
     assert not st.running and st.has_result and "Cancelled" in st.message
     assert 1 <= st.iteration < scene.radiopt.max_iterations
-    assert scene.name_full not in operators._ACTIVE
-    assert desk_before is None or writeback.read_corner_colors(objs["Desk"].data) is not None
+    assert scene.name_full not in SESSION.workers
+    assert desk_before is None or color_attributes.read_corner_colors(objs["Desk"].data) is not None
     plan = json.loads(scene.radiopt.result_plan)
     assert {e["object"] for e in plan["lights"]} == {"Lamp", "Spot"}

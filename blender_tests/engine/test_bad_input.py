@@ -5,6 +5,7 @@ import pytest
 
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import InputError, LimitError
+from radioptimization_addon.engine.problem import settings_of
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import MeshObject, PointLight, Scene
 
@@ -66,8 +67,8 @@ def test_element_limit_refuses_before_building_and_names_the_setting():
 
 def test_bad_settings_are_named():
     with pytest.raises(InputError, match="settings.max_element_size"):
-        Settings.from_dict({"max_element_size": -1})
+        settings_of({"max_element_size": -1})
     with pytest.raises(InputError, match="settings.rays"):
-        Settings.from_dict({"rays": 3})
+        settings_of({"rays": 3})
     with pytest.raises(InputError, match="settings.seed: expected int"):
-        Settings.from_dict({"seed": "zero"})
+        settings_of({"seed": "zero"})

@@ -12,13 +12,27 @@ import pytest
 
 from radioptimization_addon.engine import light_units, shapes
 from radioptimization_addon.engine.errors import InputError
-from radioptimization_addon.engine.goals import QUANTITIES, STATS
-from radioptimization_addon.engine.objectives import TERMS
-from radioptimization_addon.engine.optimize import Problem, build_problem
+from radioptimization_addon.engine.optimize import build_problem
 from radioptimization_addon.engine.photometry import luminance
+from radioptimization_addon.engine.problem import QUANTITIES, STATS, TERMS, check_scene
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import AreaLight, PointLight, Scene, SpotLight
+from radioptimization_addon.engine.spec import parse_sections
 from radioptimization_addon.engine.variables import InfluenceFactors, VariableSet
+
+
+def problem_of(model, free, terms=(), goals=(), adaptation="differentiated", **kwargs):
+    """The BoundProblem of the spec sections ``free``, ``goals`` (terms) and ``constraints`` (goals)."""
+    design = parse_sections(free, terms, goals, optimizer={"adapt_brightness": adaptation == "differentiated"})
+    return build_problem(model, design, **kwargs)
+
+
+def variables_of(model, free):
+    """The VariableSet of a spec's ``free`` list, checked as a study checks it."""
+    design = parse_sections(free)
+    check_scene(design, model.scene)
+    return VariableSet(model, design.free)
+
 
 RTOL = 1e-4
 FREE = [
@@ -125,7 +139,7 @@ def assert_gradient(analytic, numeric, rtol=RTOL):
 @pytest.mark.parametrize("adaptation", ["differentiated", "fixed"])
 @pytest.mark.parametrize("term", TERMS)
 def test_objective_term_gradient(model, term, adaptation):
-    problem = build_problem(
+    problem = problem_of(
         model, FREE, [{"term": term, "sense": "max", "weight": 1.7}], adaptation=adaptation
     )
     x = interior_point(problem)
@@ -142,7 +156,7 @@ GOAL_KINDS = [(q, s) for q in QUANTITIES for s in STATS]
 def test_goal_gradient(model, quantity, stat):
     value = {"radiosity": 1.0, "illuminance": 500.0, "luminance": 100.0, "brightness": 1.0}[quantity]
     goal = {"objects": ["Desk", "South Wall"], "quantity": quantity, "stat": stat, "op": ">=", "value": value}
-    problem = build_problem(model, FREE, [], [goal])
+    problem = problem_of(model, FREE, [], [goal])
     x = interior_point(problem)
     ev = problem.evaluate(x)
     g = problem.gradient(ev, 0.0, np.array([1.0]))
@@ -153,7 +167,7 @@ def test_goal_gradient(model, quantity, stat):
 @pytest.mark.parametrize("stat", STATS)
 def test_brightness_goal_gradient_with_fixed_adaptation(model, stat):
     goal = {"objects": ["Desk"], "quantity": "brightness", "stat": stat, "op": "<=", "value": 2.0}
-    problem = build_problem(model, FREE, [], [goal], adaptation="fixed")
+    problem = problem_of(model, FREE, [], [goal], adaptation="fixed")
     x = interior_point(problem, seed=3)
     ev = problem.evaluate(x)
     g = problem.gradient(ev, 0.0, np.array([1.0]))
@@ -164,7 +178,7 @@ def test_brightness_goal_gradient_with_fixed_adaptation(model, stat):
 def test_elementwise_goal_gradient(model, quantity):
     """The per-element form of ``min >=`` goals used by lbfgsb."""
     goal = {"objects": ["Desk"], "quantity": quantity, "stat": "min", "op": ">=", "value": 300.0}
-    problem = build_problem(model, FREE, [{"term": "power"}], [goal])
+    problem = problem_of(model, FREE, [{"term": "power"}], [goal])
     x = interior_point(problem, seed=5)
     ev = problem.evaluate(x)
     coefs = {0: np.random.default_rng(1).uniform(0, 1, len(problem.goals[0].elements))}
@@ -178,7 +192,7 @@ def test_combined_gradient_is_one_adjoint(model, count_calls):
         {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300},
         {"objects": ["Floor"], "quantity": "brightness", "stat": "avg", "op": "=", "value": 1.0},
     ]
-    problem = build_problem(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}], goals)
+    problem = problem_of(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}], goals)
     x = interior_point(problem, seed=11)
     ev = problem.evaluate(x)
     coefs = np.array([0.7, -2.0])
@@ -191,7 +205,7 @@ def test_combined_gradient_is_one_adjoint(model, count_calls):
 
 def test_paper_finite_difference_gradient_agrees(model):
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 300}
-    problem = build_problem(model, FREE, [{"term": "clear", "sense": "max"}], [goal])
+    problem = problem_of(model, FREE, [{"term": "clear", "sense": "max"}], [goal])
     x = interior_point(problem, seed=2)
     ev = problem.evaluate(x)
     adjoint = problem.gradient(ev, 1.0, np.array([0.5]))
@@ -202,9 +216,9 @@ def test_paper_finite_difference_gradient_agrees(model):
 def test_designs_closer_than_the_solver_resolves_share_one_evaluation(model):
     """A line search shrunk to steps of 1e-13 gets the neighbour's evaluation, not a re-solve whose answer
     differs by the solver's tolerance; a step the FD gradient would take (1e-6) is solved."""
-    from radioptimization_addon.engine.optimize import NEAR_DUPLICATE
+    from radioptimization_addon.engine.optimize.evaluation import NEAR_DUPLICATE
 
-    problem = build_problem(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
+    problem = problem_of(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
     v = problem.variables
     x = interior_point(problem, seed=5)
     ev = problem.evaluate(x)
@@ -220,7 +234,7 @@ def test_designs_closer_than_the_solver_resolves_share_one_evaluation(model):
 def test_a_repeated_gradient_request_is_not_solved_again(model, count_calls):
     """A line search landing on a cached evaluation asks for the same gradient again: it is reused, and
     any change of the coefficients solves anew."""
-    problem = build_problem(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
+    problem = problem_of(model, FREE, [{"term": "pleasant", "sense": "max"}, {"term": "power"}])
     ev = problem.evaluate(interior_point(problem, seed=6))
     calls = count_calls(model.transport, "solve_adjoint")
     g = problem.gradient(ev, 1.0)
@@ -260,9 +274,9 @@ def test_power_only_gradient_through_influence_factors(model):
     free = [{"object": name, "variable": "power"} for name in ("Lamp", "Spot", "Cone", "Area", "Panel")]
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 400}
     terms = [{"term": "pleasant", "sense": "max"}, {"term": "power"}]
-    fast = build_problem(model, free, terms, [goal])
+    fast = problem_of(model, free, terms, [goal])
     assert fast.influence is not None
-    slow = Problem(model, free, terms, [goal], use_influence=False)
+    slow = problem_of(model, free, terms, [goal], use_influence=False)
     x = interior_point(fast)
     for p in (fast, slow):
         ev = p.evaluate(x)
@@ -279,7 +293,7 @@ def test_power_only_gradient_through_influence_factors(model):
 
 
 def test_reflectance_keeps_hue_and_luminance(model):
-    v = VariableSet(model, [{"object": "North Wall", "variable": "reflectance"}])
+    v = variables_of(model, [{"object": "North Wall", "variable": "reflectance"}])
     el = model.elements
     mask = el.object_mask(["North Wall"])
     base = el.reflectance[mask][0]
@@ -297,7 +311,7 @@ def test_reflectance_keeps_hue_and_luminance(model):
 
 
 def test_direction_stays_within_the_angle(model):
-    v = VariableSet(model, [{"object": "Spot", "variable": "direction", "max": 50}])
+    v = variables_of(model, [{"object": "Spot", "variable": "direction", "max": 50}])
     k = v.source_index["Spot"]
     v0 = model.sources[k].direction
     for u, w in [(1, 0), (-1, 0), (0, 1), (1, 1), (-1, 1), (0.3, -1)]:
@@ -311,7 +325,7 @@ def test_direction_stays_within_the_angle(model):
 
 
 def test_blender_spot_converts_to_cosn_with_its_cone_flux(model):
-    v = VariableSet(model, [{"object": "Cone", "variable": "exponent"}])
+    v = variables_of(model, [{"object": "Cone", "variable": "exponent"}])
     k = v.source_index["Cone"]
     src = model.sources[k]
     assert v.converted == [k]
@@ -322,12 +336,12 @@ def test_blender_spot_converts_to_cosn_with_its_cone_flux(model):
     assert state.emitted_flux[k] == pytest.approx(flux * float(luminance(src.color)))
     # cos^n emits its flux: the unit irradiance integrates like the Blender cone's, roughly
     light = v.light_settings(v.initial)[0]
-    assert light["kind"] == "spot" and light["converted"]
-    assert light["blender_power_W"] == pytest.approx(2 * (src.exponent + 1) * flux)
+    assert light.kind == "spot" and light.converted
+    assert light.blender_power_W == pytest.approx(2 * (src.exponent + 1) * flux)
 
 
 def test_default_bounds(model):
-    v = VariableSet(
+    v = variables_of(
         model,
         [
             {"object": "Lamp", "variable": "power"},
@@ -346,10 +360,10 @@ def test_default_bounds(model):
 @pytest.mark.parametrize(
     "spec,message",
     [
-        ({"object": "Nope", "variable": "power"}, "unknown object 'Nope'"),
+        ({"object": "Nope", "variable": "power"}, "no object named 'Nope'"),
         ({"object": "Lamp", "variable": "reflectance"}, "'Lamp' is a light"),
-        ({"object": "Desk", "variable": "power"}, "'Desk' emits no light"),
-        ({"object": "Lamp", "variable": "direction"}, "applies to spot lights"),
+        ({"object": "Desk", "variable": "power"}, "'Desk' is a mesh without emission"),
+        ({"object": "Lamp", "variable": "direction"}, "fits spot lights only"),
         ({"object": "Lamp", "variable": "power", "min": 5, "max": 2}, "min (5.0) must be less than max"),
         ({"object": "Lamp", "variable": "power", "min": -1}, "cannot be negative"),
         ({"object": "Desk", "variable": "reflectance", "min": 0.99}, "0.98 per channel"),
@@ -361,25 +375,25 @@ def test_default_bounds(model):
 )
 def test_variable_errors_name_the_object_and_field(model, spec, message):
     with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
-        VariableSet(model, [spec])
+        variables_of(model, [spec])
 
 
 def test_goal_and_term_errors(model):
-    with pytest.raises(InputError, match="unknown object 'Sofa'"):
-        build_problem(
+    with pytest.raises(InputError, match="no mesh object named 'Sofa'"):
+        problem_of(
             model,
             FREE[:1],
             [],
             [{"objects": ["Sofa"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 1}],
         )
     with pytest.raises(InputError, match=r"constraints\[0\].quantity"):
-        build_problem(
+        problem_of(
             model,
             FREE[:1],
             [],
             [{"objects": ["Desk"], "quantity": "lux", "stat": "min", "op": ">=", "value": 1}],
         )
     with pytest.raises(InputError, match=r"goals\[0\].term"):
-        build_problem(model, FREE[:1], [{"term": "beauty"}])
+        problem_of(model, FREE[:1], [{"term": "beauty"}])
     with pytest.raises(InputError, match="listed twice"):
-        VariableSet(model, [FREE[0], FREE[0]])
+        variables_of(model, [FREE[0], FREE[0]])

@@ -10,6 +10,14 @@ from radioptimization_addon.engine.optimize import build_problem, optimize
 from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
+from radioptimization_addon.engine.spec import parse_sections
+
+
+def problem_of(model, free, terms=(), goals=(), adaptation="differentiated", **kwargs):
+    """The BoundProblem of the spec sections ``free``, ``goals`` (terms) and ``constraints`` (goals)."""
+    design = parse_sections(free, terms, goals, optimizer={"adapt_brightness": adaptation == "differentiated"})
+    return build_problem(model, design, **kwargs)
+
 
 SETTINGS = Settings(max_element_size=0.5, rays_per_side=64, tolerance=1e-10)
 DESK_GOAL = {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300.0}
@@ -44,12 +52,12 @@ def desk_min_lux_per_watt(model):
     "method,tolerance", [("lbfgsb", 0.001), ("slsqp", 0.01), ("trust-constr", 0.01), ("paper", 0.02)]
 )
 def test_least_power_meets_the_minimum_illuminance_with_equality(one_lamp, method, tolerance):
-    problem = build_problem(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER, [DESK_GOAL])
+    problem = problem_of(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER, [DESK_GOAL])
     result = optimize(problem, method=method)
     achieved = result.goals[0].achieved
     assert achieved == pytest.approx(300.0, rel=tolerance)
     optimum = 300.0 / desk_min_lux_per_watt(one_lamp)
-    assert result.variables[0]["value"] == pytest.approx(optimum, rel=tolerance)
+    assert result.variables[0].value == pytest.approx(optimum, rel=tolerance)
     assert result.converged, result.reason
     if method == "lbfgsb":  # the default method's promise: asking for 300 lx gives at least 297 lx
         assert achieved >= 297.0 and result.goals[0].satisfied and result.feasible
@@ -58,10 +66,10 @@ def test_least_power_meets_the_minimum_illuminance_with_equality(one_lamp, metho
 @pytest.mark.parametrize("method", ["lbfgsb", "slsqp", "paper"])
 def test_the_better_placed_lamp_is_powered(two_lamps, method):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    result = optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]), method=method)
-    good, corner = (v["value"] for v in result.variables)
+    result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]), method=method)
+    good, corner = (v.value for v in result.variables)
     if method == "paper":  # its (z − 0)⁻⁴ barrier keeps a lamp ~0.1% of its range (0..1000 W) above 0
-        assert corner <= 2e-3 * result.variables[1]["max"] and good > 5 * corner
+        assert corner <= 2e-3 * result.variables[1].max and good > 5 * corner
     else:
         assert corner <= 1e-3 * good
     assert result.goals[0].achieved >= 300.0 * (0.98 if method == "paper" else 0.997)
@@ -73,7 +81,7 @@ def test_a_reflectance_that_only_raises_brightness_ends_at_its_upper_bound(metho
     scene.mesh("North Wall").reflectance[:] = (0.8, 0.4, 0.2)
     model = RadiosityModel(scene, SETTINGS)
     # With the adaptation held fixed, brightness rises with every luminance (P ∝ L^aa).
-    problem = build_problem(
+    problem = problem_of(
         model,
         [{"object": "North Wall", "variable": "reflectance"}],
         [{"term": "brightness", "sense": "max"}],
@@ -81,8 +89,8 @@ def test_a_reflectance_that_only_raises_brightness_ends_at_its_upper_bound(metho
     )
     result = optimize(problem, method=method)
     var = result.variables[0]
-    assert var["max"] == pytest.approx(0.98 * var["before"] / 0.8)  # the 0.98-per-channel limit
-    assert var["value"] == pytest.approx(var["max"], rel=1e-6)
+    assert var.max == pytest.approx(0.98 * var.before / 0.8)  # the 0.98-per-channel limit
+    assert var.value == pytest.approx(var.max, rel=1e-6)
     assert result.terms["brightness"] > result.baseline_terms["brightness"]
 
 
@@ -90,14 +98,14 @@ def test_an_equality_goal_is_met(two_lamps):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": "=", "value": 400.0}
     for method in ("lbfgsb", "slsqp"):
-        result = optimize(build_problem(two_lamps, free, LEAST_POWER, [goal]), method=method)
+        result = optimize(problem_of(two_lamps, free, LEAST_POWER, [goal]), method=method)
         assert result.goals[0].achieved == pytest.approx(400.0, rel=1e-3)
 
 
 def test_a_maximum_goal_caps_the_light(one_lamp):
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "max", "op": "<=", "value": 800.0}
     for method in ("lbfgsb", "slsqp"):
-        problem = build_problem(
+        problem = problem_of(
             one_lamp, [{"object": "Lamp", "variable": "power"}], [{"term": "energy", "sense": "max"}], [goal]
         )
         result = optimize(problem, method=method)
@@ -114,15 +122,15 @@ def test_a_free_spot_turns_to_the_desk():
         {"object": "Spot", "variable": "exponent", "max": 20},
     ]
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 300.0}
-    result = optimize(build_problem(model, free, LEAST_POWER, [goal]))
+    result = optimize(problem_of(model, free, LEAST_POWER, [goal]))
     to_desk = np.array([1.5, 1.5, 0.75]) - spot.position
     to_desk /= np.linalg.norm(to_desk)
     before = float(np.dot(spot.direction, to_desk))
-    after = float(np.dot(result.variables[1]["value"], to_desk))
+    after = float(np.dot(result.variables[1].value, to_desk))
     assert after > before + 0.1
     assert result.goals[0].achieved >= 299.0
     assert (
-        result.lights[0]["kind"] == "spot" and result.lights[0]["direction"] == result.variables[1]["value"]
+        result.lights[0].kind == "spot" and result.lights[0].direction == result.variables[1].value
     )
 
 
@@ -143,7 +151,7 @@ def test_clear_raises_brightness_and_wall_light_more_than_private():
     free = [{"object": s.name, "variable": "power", "min": 0, "max": 200} for s in washers + [down]]
     results = {}
     for impression in ("clear", "private"):
-        problem = build_problem(
+        problem = problem_of(
             model,
             free,
             [{"term": impression, "sense": "max"}, {"term": "power", "sense": "min", "weight": 0.002}],
@@ -160,7 +168,7 @@ def test_clear_raises_brightness_and_wall_light_more_than_private():
 
 
 def test_infeasible_goals_are_named_with_their_miss(one_lamp):
-    problem = build_problem(
+    problem = problem_of(
         one_lamp, [{"object": "Lamp", "variable": "power", "max": 1.0}], LEAST_POWER, [DESK_GOAL]
     )
     result = optimize(problem)
@@ -168,7 +176,7 @@ def test_infeasible_goals_are_named_with_their_miss(one_lamp):
     assert len(result.unmet_goals) == 1
     line = result.unmet_goals[0]
     assert "Desk illuminance min >= 300 lx" in line and "misses by" in line and "%" in line
-    assert result.variables[0]["value"] == pytest.approx(1.0)
+    assert result.variables[0].value == pytest.approx(1.0)
     assert "goals not met" in result.reason
 
 
@@ -180,7 +188,7 @@ def test_callback_sees_every_iteration_and_can_stop(two_lamps):
         seen.append(info)
         return "stop" if info.iteration == 2 else None
 
-    result = optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]), callback=stop_at_two)
+    result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]), callback=stop_at_two)
     assert [i.iteration for i in seen] == [1, 2]
     assert result.cancelled and not result.converged and result.reason == "cancelled"
     assert set(seen[0].terms) >= {"power", "energy", "clear"} and seen[0].x.shape == (2,)
@@ -189,38 +197,38 @@ def test_callback_sees_every_iteration_and_can_stop(two_lamps):
     def cancel(info):
         raise Cancelled()
 
-    result = optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]), callback=cancel)
+    result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]), callback=cancel)
     assert result.cancelled and np.all(np.isfinite(result.x))
 
 
 def test_result_fields_and_history(two_lamps):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    result = optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]))
+    result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]))
     assert len(result.history) == result.iterations + 1
     assert result.history[0] == pytest.approx(result.baseline_objective)
     assert result.history[-1] == pytest.approx(result.objective, rel=1e-6)
     assert result.method == "lbfgsb" and result.converged
-    assert [v["object"] for v in result.variables] == ["Lamp", "Corner"]
-    assert result.variables[0]["before"] == 100.0 and result.variables[0]["min"] == 0.0
+    assert [v.object for v in result.variables] == ["Lamp", "Corner"]
+    assert result.variables[0].before == 100.0 and result.variables[0].min == 0.0
     goal = result.goals[0].as_dict()
     assert goal["objects"] == ["Desk"] and goal["satisfied"] and goal["achieved"] >= 297.0
-    assert result.terms["power"] == pytest.approx(sum(v["value"] for v in result.variables))
+    assert result.terms["power"] == pytest.approx(sum(v.value for v in result.variables))
 
 
 def test_multistart_is_deterministic_and_keeps_the_best(two_lamps):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     runs = [
-        optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]), starts=3, seed=4) for _ in range(2)
+        optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]), starts=3, seed=4) for _ in range(2)
     ]
     np.testing.assert_array_equal(runs[0].x, runs[1].x)
     assert runs[0].starts == 3
-    single = optimize(build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL]))
+    single = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]))
     assert runs[0].objective <= single.objective * (1 + 1e-6)
 
 
 def test_power_only_problems_use_influence_factors(two_lamps, count_calls):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    problem = build_problem(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
     assert problem.influence is not None and problem.influence.solves == 2
     calls = count_calls(two_lamps.transport, "solve")
     optimize(problem)
@@ -228,10 +236,10 @@ def test_power_only_problems_use_influence_factors(two_lamps, count_calls):
 
 
 def test_bad_optimizer_settings(one_lamp):
-    problem = build_problem(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER)
+    problem = problem_of(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER)
     with pytest.raises(InputError, match="optimizer.method"):
         optimize(problem, method="newton")
     with pytest.raises(InputError, match="optimizer.max_iterations"):
         optimize(problem, max_iterations=0)
     with pytest.raises(InputError, match="no free variables"):
-        build_problem(one_lamp, [], LEAST_POWER)
+        problem_of(one_lamp, [], LEAST_POWER)

@@ -8,6 +8,7 @@ from radioptimization_addon.engine.meshing import CLASS_EXCLUDED, CLASS_HORIZONT
 from radioptimization_addon.engine.objectives import INDSCAL, Measures, Objective, TermLibrary
 from radioptimization_addon.engine.perception import LUMINOUS_EXITANCE_FLOOR, Perception
 from radioptimization_addon.engine.photometry import Y_WEIGHTS
+from radioptimization_addon.engine.problem import ObjectiveTerm
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene
 
@@ -203,12 +204,7 @@ def test_objective_is_a_signed_weighted_sum():
         "pleasant": 4.0,
         "private": -2.0,
     }
-    obj = Objective(
-        [
-            {"term": "power", "sense": "min", "weight": 0.5},
-            {"term": "pleasant", "sense": "max", "weight": 2.0},
-        ]
-    )
+    obj = Objective([ObjectiveTerm("power", "min", 0.5), ObjectiveTerm("pleasant", "max", 2.0)])
     assert obj.value(terms) == pytest.approx(0.5 * 10.0 - 2.0 * 4.0)
     c = obj.coefficients()
     assert c["power"] == 0.5

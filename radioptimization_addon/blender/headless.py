@@ -25,10 +25,13 @@ from ..engine import spec as spec_module
 from ..engine.errors import InputError
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
-from ..engine.study import constraint_table, object_table, run_study, variable_table
+from ..engine.problem import DesignProblem, check_scene
+from ..engine.study import object_table, run_study
+from . import apply as apply_module
+from . import color_attributes
 from . import job as job_module
-from . import writeback
 from .extract import extract_scene
+from .problem_properties import problem_from_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -121,17 +124,16 @@ def ensure_registered() -> None:
         register()
 
 
-def _spec_for(bscene, engine_scene, spec_path: str | None) -> spec_module.Spec:
-    data, _ = job_module.spec_dict(bscene, engine_scene)
+def _problem_for(bscene, engine_scene, spec_path: str | None) -> DesignProblem:
     try:
-        base = spec_module.parse_spec(data)
+        base, _ = problem_from_scene(bscene, engine_scene)
     except InputError as exc:
         raise InputError(f"the .blend's Radioptimization settings: {exc}") from None
     if spec_path is None:
         return base
     override = spec_module.load_spec(spec_path)
     try:  # paths in messages refer to the spec file's own lists
-        spec_module.validate_against_scene(override, engine_scene)
+        check_scene(override, engine_scene)
     except InputError as exc:
         raise InputError(f"{Path(spec_path).name}: {exc}") from None
     return override.merged_over(base)
@@ -197,10 +199,10 @@ def _run(args, progress: Progress) -> int:
         progress.line(f"warning: {w}")
     if not engine_scene.meshes:
         raise InputError(f"{input_path.name}: the scene has no renderable mesh objects")
-    spec = _spec_for(bscene, engine_scene, args.spec)
+    problem = _problem_for(bscene, engine_scene, args.spec)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
 
-    study = run_study(engine_scene, spec, progress=progress.stage, on_iteration=progress.iteration,
+    study = run_study(engine_scene, problem, progress=progress.stage, on_iteration=progress.iteration,
                       solve_only=args.solve_only)
     model = study.model
     progress.line(f"{model.elements.count:,} elements, {model.rays_cast:,} rays; baseline objective "
@@ -215,13 +217,12 @@ def _run(args, progress: Progress) -> int:
     # Results into the scene: the design (as the panel's Apply does), then the Radiosity colours.
     notes = []
     if study.result is not None:
-        from .operators import apply_result, store_result
-
         before = {src.name: float(s) for src, s in zip(model.sources, model.strengths(), strict=True)}
-        store_result(bscene, study.result, before, before_raw)
-        apply_notes, _ = apply_result(bscene)
+        plan = apply_module.plan_for(study.result, before, before_raw)
+        apply_module.store_design(bscene, study.result.variables, plan)
+        apply_notes, _ = apply_module.apply_plan(bscene, plan)
         notes += apply_notes
-    notes += writeback.write_radiosity(model, study.final_solution, result_meshes=False)
+    notes += color_attributes.write_radiosity(model, study.final_solution, result_meshes=False)
     for n in notes:
         progress.line(f"note: {n}")
 
@@ -230,7 +231,7 @@ def _run(args, progress: Progress) -> int:
                                                                         compress=True))
         progress.line(f"wrote {out_path}")
 
-    perception = Perception(model, "differentiated" if spec.optimizer.get("adapt_brightness", True) else "fixed")
+    perception = Perception(model, problem.optimizer.adaptation)
     pictures = {}
     if args.images:
         pictures = _pictures(bscene, study, Path(args.images), progress)
@@ -250,11 +251,10 @@ def _run(args, progress: Progress) -> int:
             input_name=input_path.name, blender_version=bpy.app.version_string, elements=model.elements.count,
             seconds=seconds, baseline=study.baseline.as_dict(), result=res,
             objects=object_table(model, study.final_solution, perception),
-            variables=variable_table(study),
-            constraints=constraint_table(spec, study.final.goal_values),
+            variables=report_module.variable_rows(study.variables),
+            constraints=report_module.goal_rows(study.final.goals),
             warnings=list(warnings) + study.warnings,
-            extra={"baseline_constraints": constraint_table(spec, study.baseline.goal_values),
-                   "seed": spec.engine_settings().seed},
+            extra={"baseline_constraints": report_module.goal_rows(study.baseline.goals), "seed": problem.seed},
         )
         _atomic_write(report_path, lambda tmp: tmp.write_text(report_module.dumps(rep), encoding="utf-8"))
         html_path = report_path.with_suffix(".html")

@@ -17,13 +17,14 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
+from . import color_attributes, preferences
 from . import job as job_module
-from . import preferences, writeback
+from .session import SESSION
+from .stats import total_power
 
 _pending: set[str] = set()
 _timer_registered = False
 _last_update = 0.0
-_busy = False  # an Optimize/Baseline job writes the colours itself
 last_update_ms = 0.0
 
 
@@ -67,7 +68,7 @@ def prepare(entry) -> None:
     """Attach the preview basis and the objects whose own meshes it writes to a cached baseline."""
     entry.basis = Basis(entry.model, entry.influence)
     counts = {name: c.shape[1] for name, c in entry.basis.corner.items()}
-    targets, _, _ = writeback.attribute_targets(counts, counts)
+    targets, _, _ = color_attributes.attribute_targets(counts, counts)
     entry.colors = sorted(targets)  # object names: meshes are looked up at each update (undo-safe)
     entry.last_raw = dict(entry.raw)
 
@@ -109,8 +110,8 @@ def update(bscene, force: bool = False) -> bool:
     """Recombine and write the colours of ``bscene`` if its light powers changed. Returns True when
     colours were written."""
     global last_update_ms
-    entry = job_module.cached(bscene)
-    if entry is None or entry.stale or _busy or getattr(entry, "basis", None) is None:
+    entry = SESSION.cached(bscene)
+    if entry is None or entry.stale or SESSION.preview_busy or getattr(entry, "basis", None) is None:
         return False
     t0 = time.perf_counter()
     why = _lights_moved(entry, bscene)
@@ -128,10 +129,10 @@ def update(bscene, force: bool = False) -> bool:
         if obj is None or obj.type != "MESH" or len(obj.data.loops) != len(colors[name]):
             continue  # deleted or remeshed since the baseline
         mesh = obj.data
-        attr = writeback._ensure_attribute(mesh)
+        attr = color_attributes.ensure_attribute(mesh)
         attr.data.foreach_set("color", colors[name].reshape(-1))
         mesh.update_tag()
-    bscene.radiopt.status.total_power = job_module.total_power(entry.model, strengths)
+    bscene.radiopt.status.total_power = total_power(entry.model, strengths)
     last_update_ms = (time.perf_counter() - t0) * 1000.0
     return True
 
@@ -144,7 +145,7 @@ def _tick():
         bscene = bpy.data.scenes.get(name)
         if bscene is not None:
             if update(bscene):
-                writeback.redraw_viewports()
+                color_attributes.redraw_viewports()
     _last_update = time.perf_counter()
     return None
 
@@ -162,9 +163,9 @@ def _relevant(depsgraph) -> bool:
 @persistent
 def on_depsgraph_update(scene, depsgraph):
     global _timer_registered
-    if _busy or not job_module._CACHE:
+    if SESSION.preview_busy or not SESSION.models:
         return
-    entry = job_module.cached(scene.original if hasattr(scene, "original") else scene)
+    entry = SESSION.cached(scene.original if hasattr(scene, "original") else scene)
     if entry is None or entry.stale or not _relevant(depsgraph):
         return
     prefs = preferences.get()
@@ -182,7 +183,7 @@ def on_depsgraph_update(scene, depsgraph):
 
 @persistent
 def on_load(*_args):
-    job_module.forget()
+    SESSION.forget()
     _pending.clear()
 
 
@@ -203,4 +204,4 @@ def unregister():
         bpy.app.timers.unregister(_tick)
     _timer_registered = False
     _pending.clear()
-    job_module.forget()
+    SESSION.forget()

@@ -1,7 +1,7 @@
 """Operators ``radiopt.*``: Compute Baseline, Optimize (modal, threaded), Cancel, Apply, Revert, goal list
 editing, the viewport switch, and spec files (export the panel's problem, import one into it).
 
-Long jobs run in a worker thread (``job.Worker``) when invoked from the UI; the modal operator polls
+Long jobs run in a worker thread (``worker.Worker``) when invoked from the UI; the modal operator polls
 its queue on a TIMER event, writes colours and status on the main thread and stops on ESC or Cancel,
 keeping the best design so far. ``execute`` (scripts, background mode) runs the same job synchronously.
 User mistakes (``InputError``) are reported with ``self.report``; only internal errors print a
@@ -10,20 +10,22 @@ traceback, to the console.
 
 from __future__ import annotations
 
-import json
 import time
 
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..engine import spec as spec_module
 from ..engine.errors import Cancelled, InputError
+from ..engine.problem import check_scene
+from ..engine.study import StudyDriver
+from . import apply as apply_module
+from . import color_attributes, live_preview, stats
 from . import job as job_module
-from . import live_preview, writeback
 from .extract import extract_scene
-
-_ACTIVE: dict[str, job_module.Worker] = {}  # scene name -> running worker (one job per scene)
+from .problem_properties import problem_from_scene, problem_to_scene
+from .session import SESSION
+from .worker import Worker
 
 
 def _report_lines(op, level: str, lines, limit: int = 8) -> None:
@@ -36,14 +38,6 @@ def _report_lines(op, level: str, lines, limit: int = 8) -> None:
             print(f"Radioptimization: {line}")
 
 
-def _study():
-    """The engine's study driver (problem set-up and optimizer), imported lazily (keeps the baseline
-    independent of the optimization core)."""
-    from ..engine import study
-
-    return study
-
-
 # ============================================================================ job targets (worker side)
 
 
@@ -52,16 +46,18 @@ def _baseline_target(job, want_preview: bool):
         t0 = time.perf_counter()
         model, reused = job_module.build_model(
             job, progress=lambda stage, f: report("progress", stage=stage, fraction=float(f)))
-        solution = model.solve()
+        driver = StudyDriver(job.problem, scene=job.scene, model=model)
+        baseline = driver.solve_baseline()
+        solution = driver.baseline_solution
         corner = model.corner_radiance(solution)
-        stats = job_module.object_stats(model, solution)
-        achieved = job_module.constraint_results(model, solution, job.spec) if job.spec.constraints else []
+        object_stats = stats.object_stats(model, solution)
         influence = None
         if want_preview:
             from ..engine.variables import InfluenceFactors
 
             influence = InfluenceFactors(model)
-        return {"model": model, "solution": solution, "corner": corner, "stats": stats, "achieved": achieved,
+        return {"model": model, "solution": solution, "corner": corner, "stats": object_stats,
+                "achieved": baseline.goals,
                 "influence": influence, "reused": reused, "seconds": time.perf_counter() - t0}
 
     return target
@@ -72,25 +68,22 @@ def _optimize_target(job):
         t0 = time.perf_counter()
         model, reused = job_module.build_model(
             job, progress=lambda stage, f: report("progress", stage=stage, fraction=float(f)))
-        study = _study()
-        spec = job.spec
         report("progress", stage="setting up", fraction=1.0)
-        problem, _ = study.problem_for(model, spec)  # the same problem the headless CLI solves
+        driver = StudyDriver(job.problem, scene=job.scene, model=model)
+        problem = driver.set_up()  # the same problem the headless CLI solves
 
         def on_iteration(info):
             """After every iteration: hand the state to the main thread (colours, status); stop when
             cancelled (the optimizer then returns the best design so far)."""
-            ev = problem.evaluate(info.x)  # cached by the problem: no extra solve
+            ev = info.evaluation
             report("iteration", iteration=info.iteration, objective=float(info.objective),
                    violation=float(info.worst_violation), power=float(ev.terms.get("power", 0.0)),
-                   corner=model.corner_radiance(ev.solution),
-                   achieved=[(float(v), bool(g.satisfied(v))) for g, v in zip(problem.goals, ev.goal_exact,
-                                                                              strict=True)])
+                   corner=model.corner_radiance(ev.solution), achieved=problem.goal_results(ev))
             if cancelled():
                 raise Cancelled()
 
         # On a cancel the optimizer returns the best design so far (result.cancelled).
-        result = study.run_optimizer(problem, spec, on_iteration)
+        result = driver.optimize(on_iteration)
         v = problem.variables
         before = {src.name: float(v.base_strengths[k]) for k, src in enumerate(model.sources)}
         return {"model": model, "result": result, "reused": reused, "power_only": v.power_only,
@@ -110,24 +103,24 @@ def _finish_baseline(op, context, job, out) -> None:
     bscene = context.scene
     props = bscene.radiopt
     model, solution = out["model"], out["solution"]
-    notes = writeback.write_radiosity(model, solution, result_meshes=props.show_results_collection,
-                                      corner=out["corner"])
-    job_module.store_stats(bscene, out["stats"])
+    notes = color_attributes.write_radiosity(model, solution, result_meshes=props.show_results_collection,
+                                   corner=out["corner"])
+    stats.store_stats(bscene, out["stats"])
     if out["achieved"]:
-        job_module.store_goal_results(bscene, job, out["achieved"])
+        stats.store_goal_results(bscene, job.goal_rows, out["achieved"])
     entry = job_module.remember(job, model, solution, out["influence"])
     if out["influence"] is not None:
         live_preview.prepare(entry)
     st = props.status
     st.elements = model.elements.count
     st.seconds = out["seconds"]
-    st.total_power = job_module.total_power(model)
+    st.total_power = stats.total_power(model)
     st.iteration = 0
     st.objective = 0.0
     st.message = f"Baseline: {model.elements.count:,} elements in {out['seconds']:.2f} s" + (
         " (model reused)" if out["reused"] else "")
     if props.use_attribute_colors:
-        writeback.show_attribute_colors()
+        color_attributes.show_attribute_colors()
     _report_lines(op, "WARNING", job.warnings + model.warnings)
     _report_lines(op, "INFO", notes)
     op.report({"INFO"}, st.message)
@@ -141,11 +134,11 @@ class _JobOperator:
     ``_on_message`` and ``_finish`` (main thread)."""
 
     _timer = None
-    _worker: job_module.Worker | None = None
+    _worker: Worker | None = None
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and context.scene.name_full not in _ACTIVE
+        return context.scene is not None and not SESSION.running(context.scene.name_full)
 
     def _start(self, context, synchronous: bool):
         try:
@@ -154,13 +147,13 @@ class _JobOperator:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self._scene_name = context.scene.name_full
-        self._worker = job_module.Worker(self._target(context), synchronous=synchronous)
+        self._worker = Worker(self._target(context), synchronous=synchronous)
         st = _status(context)
         st.running = True
         st.progress = 0.0
         st.message = self._start_message
-        live_preview._busy = True
-        _ACTIVE[self._scene_name] = self._worker
+        SESSION.preview_busy = True
+        SESSION.workers[self._scene_name] = self._worker
         wm = context.window_manager
         if synchronous:
             try:
@@ -215,8 +208,8 @@ class _JobOperator:
             self._timer = None
             wm.progress_end()
             self._status_bar(context, None)
-        _ACTIVE.pop(getattr(self, "_scene_name", None), None)
-        live_preview._busy = False
+        SESSION.workers.pop(getattr(self, "_scene_name", None), None)
+        SESSION.preview_busy = False
         bscene = bpy.data.scenes.get(getattr(self, "_scene_name", ""))
         if bscene is not None:
             bscene.radiopt.status.running = False
@@ -252,7 +245,7 @@ class _JobOperator:
         if self._timer is not None:
             context.window_manager.progress_update(f * 0.5)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
-        writeback.redraw_viewports()
+        color_attributes.redraw_viewports()
 
     def _iteration_status(self, context, data):
         pass
@@ -274,7 +267,7 @@ class _JobOperator:
             self.report({"WARNING"}, "Cancelled before a result was available; the scene is unchanged")
             return {"CANCELLED"}
         self._finish(context, msg.data["result"])
-        writeback.redraw_viewports()
+        color_attributes.redraw_viewports()
         return {"FINISHED"}
 
 
@@ -329,7 +322,7 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         st.total_power = data["power"]
         st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}"
         if data.get("achieved"):
-            job_module.store_goal_results(bscene, self._job, data["achieved"])
+            stats.store_goal_results(bscene, self._job.goal_rows, data["achieved"])
         if self._timer is not None:
             its = max(int(bscene.radiopt.max_iterations), 1)
             context.window_manager.progress_update(0.5 + 0.5 * min(data["iteration"] / its, 1.0))
@@ -340,13 +333,13 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         if not corner:
             return
         if self._targets is None:
-            targets, _, _ = writeback.attribute_targets(corner, {k: len(v) for k, v in corner.items()})
+            targets, _, _ = color_attributes.attribute_targets(corner, {k: len(v) for k, v in corner.items()})
             self._targets = sorted(targets)
         for name in self._targets:  # by name: the user may edit the scene while the job runs
             obj = bpy.data.objects.get(name)
             if obj is not None and obj.type == "MESH" and len(obj.data.loops) == len(corner[name]):
-                writeback.write_corner_colors(obj.data, corner[name])
-        writeback.redraw_viewports()
+                color_attributes.write_corner_colors(obj.data, corner[name])
+        color_attributes.redraw_viewports()
 
     def _finish(self, context, out):
         finish_optimization(self, context, self._job, out)
@@ -358,12 +351,12 @@ def finish_optimization(op, context, job, out) -> None:
     props = bscene.radiopt
     model, result = out["model"], out["result"]
     solution = result.solution
-    notes = writeback.write_radiosity(model, solution, result_meshes=props.show_results_collection)
-    job_module.store_stats(bscene, job_module.object_stats(model, solution))
-    achieved = [(g.achieved, g.satisfied) for g in result.goals]
-    if job.spec.constraints:
-        job_module.store_goal_results(bscene, job, achieved)
-    store_result(bscene, result, out["before"], job.raw_strengths)
+    notes = color_attributes.write_radiosity(model, solution, result_meshes=props.show_results_collection)
+    stats.store_stats(bscene, stats.object_stats(model, solution))
+    if job.problem.goals:
+        stats.store_goal_results(bscene, job.goal_rows, result.goals)
+    apply_module.store_design(bscene, result.variables, apply_module.plan_for(result, out["before"],
+                                                                              job.raw_strengths))
     st = props.status
     st.has_result = True
     st.iteration = int(result.iterations)
@@ -376,53 +369,16 @@ def finish_optimization(op, context, job, out) -> None:
     st.message = ("Cancelled: best design so far" if result.cancelled else "Optimized") + \
         f" after {result.total_iterations} iterations, objective {st.objective:.5g}"
     # The cached baseline stays valid for the live preview only when nothing but powers changed.
-    entry = job_module.cached(bscene)
+    entry = SESSION.cached(bscene)
     if entry is not None and not out["power_only"]:
         entry.stale = True
     if props.use_attribute_colors:
-        writeback.show_attribute_colors()
+        color_attributes.show_attribute_colors()
     _report_lines(op, "WARNING", job.warnings + model.warnings + list(result.warnings))
     _report_lines(op, "INFO", notes)
     if result.unmet_goals:
         _report_lines(op, "WARNING", [f"Goal not met: {line}" for line in result.unmet_goals])
     op.report({"INFO"}, st.message + ". Apply writes the design into the scene.")
-
-
-def store_result(bscene, result, before_strengths: dict, raw_strengths: dict) -> None:
-    """The design to apply, saved in the .blend: ``scene.radiopt.result`` rows for display (one per
-    free variable) and ``result_plan`` (JSON) with what Apply writes: per touched light source its new
-    strength, the strength and Blender value it started from, and for cos^n spots flux, exponent and
-    direction; per free reflector the factor on its colours."""
-    rows = bscene.radiopt.result
-    rows.clear()
-    for d in result.variables:
-        _add_row(rows, d["object"], d["variable"], d["value"], d.get("before"), d.get("min"), d.get("max"))
-    lights = []
-    for light in result.lights:
-        entry = {k: (list(map(float, v)) if isinstance(v, list | tuple | np.ndarray) else v)
-                 for k, v in light.items()}
-        entry["before"] = before_strengths.get(light["object"])
-        entry["raw_before"] = raw_strengths.get(light["object"])
-        lights.append(entry)
-    reflectors = [{"object": d["object"], "scale": float(d["scale"]), "value": float(d["value"])}
-                  for d in result.variables if d["variable"] == "reflectance"]
-    bscene.radiopt.result_plan = json.dumps({"version": 1, "lights": lights, "reflectors": reflectors})
-
-
-def _add_row(rows, obj, variable, value, before, lo, hi):
-    row = rows.add()
-    row.object = obj
-    row.variable = variable
-    if isinstance(value, list | tuple | np.ndarray):
-        row.vector = [float(v) for v in value]
-    else:
-        row.value = float(value)
-    if isinstance(before, list | tuple | np.ndarray):
-        row.before_vector = [float(v) for v in before]
-    elif before is not None:
-        row.before = float(before)
-    row.min = float(lo) if lo is not None else 0.0
-    row.max = float(hi) if hi is not None else 0.0
 
 
 class RADIOPT_OT_cancel(bpy.types.Operator):
@@ -434,10 +390,10 @@ class RADIOPT_OT_cancel(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and context.scene.name_full in _ACTIVE
+        return context.scene is not None and SESSION.running(context.scene.name_full)
 
     def execute(self, context):
-        worker = _ACTIVE.get(context.scene.name_full)
+        worker = SESSION.worker(context.scene.name_full)
         if worker is not None:
             worker.cancel()
             context.scene.radiopt.status.message = "Cancelling..."
@@ -445,57 +401,6 @@ class RADIOPT_OT_cancel(bpy.types.Operator):
 
 
 # ======================================================================================= apply / revert
-
-
-def apply_result(bscene, plan: dict | None = None) -> tuple[list[str], int]:
-    """Write the stored design into the scene, recording the replaced values (one Recorder, so Apply
-    after Apply still reverts to the original). Returns (notes, number of objects changed)."""
-    if plan is None:
-        plan = json.loads(bscene.radiopt.result_plan or "{}")
-    notes: list[str] = []
-    rec = writeback.Recorder(writeback.load_backup(bscene))
-    count = 0
-    for light in plan.get("lights", []):
-        name = light["object"]
-        obj = bpy.data.objects.get(name)
-        if obj is None:
-            notes.append(f"'{name}' no longer exists; its result is not applied")
-            continue
-        kind = light["kind"]
-        if kind == "spot":
-            if obj.type != "LIGHT":
-                notes.append(f"'{name}' is no longer a light; its result is not applied")
-                continue
-            exponent, direction = light.get("exponent"), light.get("direction")
-            if exponent is None or direction is None:  # an applied cos^n spot whose power alone was free
-                from . import spot_writeback
-
-                current = spot_writeback.read_cosn_spot(obj)
-                if current is None:
-                    notes.append(f"'{name}' is no longer a cos^n spot; its result is not applied")
-                    continue
-                exponent = current[1] if exponent is None else exponent
-                direction = current[2] if direction is None else direction
-            writeback.apply_spot(obj, light["strength"], exponent, direction, rec)
-        elif kind == "emissive":
-            before = light.get("before") or 0.0
-            ratio = light["strength"] / before if before else 0.0
-            writeback.apply_emission(obj, ratio, rec, notes, value=None if before else light["strength"])
-        else:
-            if obj.type != "LIGHT":
-                notes.append(f"'{name}' is no longer a light; its result is not applied")
-                continue
-            writeback.set_light_power(obj, light["strength"], rec, light.get("before"), light.get("raw_before"))
-        count += 1
-    for refl in plan.get("reflectors", []):
-        obj = bpy.data.objects.get(refl["object"])
-        if obj is None:
-            notes.append(f"'{refl['object']}' no longer exists; its reflectance is not applied")
-            continue
-        writeback.apply_reflectance(obj, refl["scale"], rec, notes)
-        count += 1
-    writeback.save_backup(bscene, rec.steps)
-    return notes, count
 
 
 class RADIOPT_OT_apply(bpy.types.Operator):
@@ -509,14 +414,14 @@ class RADIOPT_OT_apply(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         return context.scene is not None and bool(context.scene.radiopt.result_plan) and \
-            context.scene.name_full not in _ACTIVE
+            not SESSION.running(context.scene.name_full)
 
     def execute(self, context):
         bscene = context.scene
         if not bscene.radiopt.result_plan:
             self.report({"ERROR"}, "No optimized design to apply: run Optimize first")
             return {"CANCELLED"}
-        notes, count = apply_result(bscene)
+        notes, count = apply_module.apply_plan(bscene, apply_module.stored_plan(bscene))
         _report_lines(self, "WARNING", notes)
         bscene.radiopt.status.message = f"Applied {count} variable(s); Revert restores the previous values"
         self.report({"INFO"}, bscene.radiopt.status.message)
@@ -536,12 +441,12 @@ class RADIOPT_OT_revert(bpy.types.Operator):
 
     def execute(self, context):
         bscene = context.scene
-        steps = writeback.load_backup(bscene)
+        steps = apply_module.load_backup(bscene)
         if not steps:
             self.report({"ERROR"}, "Nothing to revert: Apply has not changed this scene")
             return {"CANCELLED"}
-        notes = writeback.revert(steps)
-        writeback.save_backup(bscene, [])
+        notes = apply_module.revert(steps)
+        apply_module.save_backup(bscene, [])
         _report_lines(self, "WARNING", notes)
         bscene.radiopt.status.message = "Reverted to the values before Apply"
         self.report({"INFO"}, bscene.radiopt.status.message)
@@ -552,7 +457,7 @@ class RADIOPT_OT_revert(bpy.types.Operator):
 
 
 def _selected_mesh_names(context) -> list[str]:
-    return [o.name for o in context.selected_objects if o.type == "MESH" and writeback.RESULT_TAG not in o]
+    return [o.name for o in context.selected_objects if o.type == "MESH" and color_attributes.RESULT_TAG not in o]
 
 
 class RADIOPT_OT_goal_add(bpy.types.Operator):
@@ -627,7 +532,7 @@ class RADIOPT_OT_show_colors(bpy.types.Operator):
     bl_options = {"REGISTER"}
 
     def execute(self, context):
-        writeback.show_attribute_colors()
+        color_attributes.show_attribute_colors()
         return {"FINISHED"}
 
 
@@ -642,9 +547,9 @@ class RADIOPT_OT_clear_results(bpy.types.Operator):
 
     def execute(self, context):
         if not self.keep_attributes:
-            writeback.clear_radiosity(context.scene.objects)
-        writeback.remove_result_meshes()
-        job_module.forget(context.scene)
+            color_attributes.clear_radiosity(context.scene.objects)
+        color_attributes.remove_result_meshes()
+        SESSION.forget(context.scene)
         for obj in context.scene.objects:
             obj.radiopt.has_stats = False
         return {"FINISHED"}
@@ -670,16 +575,14 @@ class RADIOPT_OT_export_spec(bpy.types.Operator):
     def execute(self, context):
         try:
             scene, _ = extract_scene(context)
-            data, _ = job_module.spec_dict(context.scene, scene)
-            spec_module.parse_spec(data)
+            problem, _ = problem_from_scene(context.scene, scene)
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         path = bpy.path.abspath(self.filepath)
         try:
             with open(path, "w", encoding="utf-8") as f:
-                json.dump(data, f, indent=2)
-                f.write("\n")
+                f.write(spec_module.dumps(problem))
         except OSError as exc:
             self.report({"ERROR"}, f"{path}: cannot write ({exc.strerror})")
             return {"CANCELLED"}
@@ -702,14 +605,12 @@ class RADIOPT_OT_import_spec(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from .spec_properties import spec_to_scene
-
         path = bpy.path.abspath(self.filepath)
         try:
-            spec = spec_module.load_spec(path)
+            problem = spec_module.load_spec(path)
             scene, _ = extract_scene(context)
-            spec_module.validate_against_scene(spec, scene)
-            spec_to_scene(context.scene, spec.to_dict())
+            check_scene(problem, scene)
+            problem_to_scene(context.scene, problem)
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

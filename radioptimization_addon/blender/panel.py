@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import bpy
 
-from . import operators
+from ..engine.problem import display_unit
 from .extract import emission_strength_input
-from .properties import TERMS, UNITS
+from .properties import TERMS
+from .session import SESSION
 
 CATEGORY = "Radioptimization"
 
@@ -39,7 +40,7 @@ class RADIOPT_PT_main(_Panel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         props = context.scene.radiopt
-        running = context.scene.name_full in operators._ACTIVE
+        running = SESSION.running(context.scene.name_full)
         col = layout.column(align=True)
         col.enabled = not running
         col.operator("radiopt.compute_baseline", icon="LIGHT_SUN")
@@ -171,7 +172,7 @@ class RADIOPT_PT_goals(_Panel, bpy.types.Panel):
             row = box.row(align=True)
             row.prop(goal, "op", text="")
             row.prop(goal, "value", text="")
-            row.label(text=UNITS[goal.quantity])
+            row.label(text=display_unit(goal.quantity))
 
 
 class RADIOPT_PT_objective(_Panel, bpy.types.Panel):

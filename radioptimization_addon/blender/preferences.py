@@ -5,6 +5,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
+from ..engine.problem import SETTING_RANGES
+
 # The top package: "radioptimization_addon" from the repo, "bl_ext.<repo>.radioptimization_addon" installed.
 ADDON_ID = __package__.rpartition(".blender")[0]
 
@@ -12,9 +14,10 @@ ADDON_ID = __package__.rpartition(".blender")[0]
 class RADIOPT_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_ID
 
-    threads: IntProperty(name="Threads", default=0, min=0, max=256,
+    threads: IntProperty(name="Threads", default=0, min=0, max=SETTING_RANGES["threads"].hi,
                          description="Ray-casting threads (0: all cores)")
-    max_elements: IntProperty(name="Element Limit", default=250_000, min=100,
+    max_elements: IntProperty(name="Element Limit", default=250_000, min=SETTING_RANGES["max_elements"].lo,
+                              max=SETTING_RANGES["max_elements"].hi,
                               description="Refuse to mesh a scene into more radiosity elements than this")
     live_preview: BoolProperty(
         name="Live Preview", default=True,

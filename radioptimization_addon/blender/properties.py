@@ -4,7 +4,9 @@ last result and the values Apply replaced).
 
 Units: powers are what the user types in Blender (light power in W, emission strength of an emissive
 mesh; for a spot whose direction or exponent is free, the spot's flux Φ in W, design.md §2);
-reflectances are diffuse albedos 0..0.98; goal values are in the unit of their quantity (``UNITS``).
+reflectances are diffuse albedos 0..0.98; goal values are in the unit of their quantity. The
+vocabularies (terms, quantities, stats, operators, methods), the unit table and every hard limit come
+from engine/problem.py; the lists below only add the panel's labels.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..engine import spec as spec_module
+from ..engine import problem as model
 
 ROLES = [
     ("NONE", "None", "Fixed: the object keeps its settings"),
@@ -36,32 +38,41 @@ SURFACE_CLASSES = [
     ("EXCLUDED", "Excluded", "Takes part in the light transport but not in the perception terms"),
 ]
 SENSES = [("MIN", "Minimize", "Make this term small"), ("MAX", "Maximize", "Make this term large")]
-# Objective terms (paper §3.3): identifier, label, default sense, description.
-TERMS = [
-    ("energy", "Energy", "MIN", "Paper's f_energy = sum of B_i A_i: total radiosity flux"),
-    ("power", "Power", "MIN", "Total flux emitted by the light sources (W)"),
-    ("brightness", "Brightness", "MAX", "Average perceived brightness"),
-    ("non_uniform", "Non-Uniform", "MAX", "Brightness differences between neighbouring elements"),
-    ("peripheral", "Peripheral", "MAX", "Brightness of walls against horizontal surfaces"),
-    ("clear", "Clear", "MAX", "Impression of visual clarity"),
-    ("pleasant", "Pleasant", "MAX", "Impression of pleasantness"),
-    ("private", "Private", "MAX", "Impression of privacy"),
-]
-assert tuple(t[0] for t in TERMS) == spec_module.TERMS
-QUANTITIES = [
-    ("radiosity", "Radiosity", "Radiosity B (W/m²), luminance weighted"),
-    ("illuminance", "Illuminance", "Incident illuminance (lx)"),
-    ("luminance", "Luminance", "Luminance of the surface (cd/m²)"),
-    ("brightness", "Brightness", "Perceived brightness (bril)"),
-]
-UNITS = {"radiosity": "W/m²", "illuminance": "lx", "luminance": "cd/m²", "brightness": "bril"}
-STATS = [("min", "Min", "Smallest value"), ("max", "Max", "Largest value"), ("avg", "Average", "Area-weighted mean")]
-OPS = [(">=", "≥", "At least"), ("<=", "≤", "At most"), ("=", "=", "Equal to")]
-METHODS = [
-    ("lbfgsb", "L-BFGS-B", "Quasi-Newton with bounds; goals as exact constraints (augmented Lagrangian)"),
-    ("slsqp", "SLSQP", "Sequential quadratic programming with the goals as constraints"),
-    ("paper", "Paper", "The paper's BFGS with soft penalties for the goals"),
-]
+# Objective terms (paper §3.3): label, default sense, description.
+_TERM_LABELS = {
+    "energy": ("Energy", "MIN", "Paper's f_energy = sum of B_i A_i: total radiosity flux"),
+    "power": ("Power", "MIN", "Total flux emitted by the light sources (W)"),
+    "brightness": ("Brightness", "MAX", "Average perceived brightness"),
+    "non_uniform": ("Non-Uniform", "MAX", "Brightness differences between neighbouring elements"),
+    "peripheral": ("Peripheral", "MAX", "Brightness of walls against horizontal surfaces"),
+    "clear": ("Clear", "MAX", "Impression of visual clarity"),
+    "pleasant": ("Pleasant", "MAX", "Impression of pleasantness"),
+    "private": ("Private", "MAX", "Impression of privacy"),
+}
+TERMS = [(t, *_TERM_LABELS[t]) for t in model.TERMS]  # identifier, label, default sense, description
+_QUANTITY_LABELS = {
+    "radiosity": ("Radiosity", "Radiosity B, luminance weighted"),
+    "illuminance": ("Illuminance", "Incident illuminance"),
+    "luminance": ("Luminance", "Luminance of the surface"),
+    "brightness": ("Brightness", "Perceived brightness"),
+}
+QUANTITIES = [(q, _QUANTITY_LABELS[q][0], f"{_QUANTITY_LABELS[q][1]} ({model.display_unit(q)})")
+              for q in model.QUANTITIES]
+_STAT_LABELS = {"min": ("Min", "Smallest value"), "max": ("Max", "Largest value"),
+                "avg": ("Average", "Area-weighted mean")}
+STATS = [(s, *_STAT_LABELS[s]) for s in model.STATS]
+_OP_LABELS = {">=": ("≥", "At least"), "<=": ("≤", "At most"), "=": ("=", "Equal to")}
+OPS = [(o, *_OP_LABELS[o]) for o in model.OPS]
+_METHOD_LABELS = {
+    "lbfgsb": ("L-BFGS-B", "Quasi-Newton with bounds; goals as exact constraints (augmented Lagrangian)"),
+    "slsqp": ("SLSQP", "Sequential quadratic programming with the goals as constraints"),
+    "trust-constr": ("Trust Region", "Trust-region interior point with the goals as constraints"),
+    "paper": ("Paper", "The paper's BFGS with soft penalties for the goals"),
+}
+METHODS = [(m, *_METHOD_LABELS[m]) for m in model.METHODS]
+
+
+_RANGE, _OPTIMIZER = model.SETTING_RANGES, model.OPTIMIZER_RANGES
 
 
 def _term_property_group():
@@ -94,18 +105,18 @@ class RADIOPT_PG_object(bpy.types.PropertyGroup):
                              description="Lower bound of the power (W; emission strength for emissive meshes)")
     power_max: FloatProperty(name="Max Power", default=1000.0, min=0.0, soft_max=10000.0,
                              description="Upper bound of the power (W; emission strength for emissive meshes)")
-    reflectance_min: FloatProperty(name="Min Reflectance", default=0.05, min=0.0, max=0.98,
+    reflectance_min: FloatProperty(name="Min Reflectance", default=0.05, min=0.0, max=model.REFLECTANCE_MAX,
                                    description="Lower bound of the diffuse reflectance (luminance of the albedo)")
-    reflectance_max: FloatProperty(name="Max Reflectance", default=0.9, min=0.0, max=0.98,
+    reflectance_max: FloatProperty(name="Max Reflectance", default=0.9, min=0.0, max=model.REFLECTANCE_MAX,
                                    description="Upper bound of the diffuse reflectance (luminance of the albedo)")
     spot_free_power: BoolProperty(name="Free Power", default=True, description="The spot's power (flux) is free")
     spot_free_direction: BoolProperty(name="Free Direction", default=True,
                                       description="The spot's aim is free (the light object is rotated)")
     spot_free_exponent: BoolProperty(name="Free Beam Width", default=False,
                                      description="The cos^n exponent of the beam is free (larger n: narrower)")
-    exponent_min: FloatProperty(name="Min Exponent", default=1.0, min=1.0, soft_max=200.0,
+    exponent_min: FloatProperty(name="Min Exponent", default=1.0, min=model.EXPONENT_MIN, soft_max=200.0,
                                 description="Lower bound of the cos^n exponent")
-    exponent_max: FloatProperty(name="Max Exponent", default=50.0, min=1.0, soft_max=200.0,
+    exponent_max: FloatProperty(name="Max Exponent", default=50.0, min=model.EXPONENT_MIN, soft_max=200.0,
                                 description="Upper bound of the cos^n exponent")
     # Last computed statistics (read-only display; written by Compute Baseline / Optimize).
     has_stats: BoolProperty(default=False, options={"HIDDEN"})
@@ -133,7 +144,7 @@ class RADIOPT_PG_goal(bpy.types.PropertyGroup):
 
     @property
     def unit(self) -> str:
-        return UNITS[self.quantity]
+        return model.display_unit(self.quantity)
 
     def object_names(self) -> list[str]:
         names = [n.strip() for n in self.objects.split(",") if n.strip()]
@@ -178,14 +189,18 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
     # Meshing
     max_element_size: FloatProperty(name="Max Element Size", default=0.25, min=0.005, soft_max=2.0,
                                     unit="LENGTH", description="Longest edge of a radiosity element")
-    rays_per_side: IntProperty(name="Rays per Side", default=128, min=4, soft_max=1024,
+    rays_per_side: IntProperty(name="Rays per Side", default=128, min=_RANGE["rays_per_side"].lo,
+                               max=_RANGE["rays_per_side"].hi, soft_min=4, soft_max=1024,
                                description="Form-factor rays cast from each element side")
     # Optimizer
     method: EnumProperty(name="Method", items=METHODS, default="lbfgsb")
-    max_iterations: IntProperty(name="Max Iterations", default=200, min=1, soft_max=2000)
-    multi_start: IntProperty(name="Starts", default=1, min=1, soft_max=32,
+    max_iterations: IntProperty(name="Max Iterations", default=200, min=_OPTIMIZER["max_iterations"].lo,
+                                max=_OPTIMIZER["max_iterations"].hi, soft_max=2000)
+    multi_start: IntProperty(name="Starts", default=1, min=_OPTIMIZER["multi_start"].lo,
+                             max=_OPTIMIZER["multi_start"].hi, soft_max=32,
                              description="Optimize from this many starting points and keep the best")
-    seed: IntProperty(name="Seed", default=0, min=0, description="Seed for ray sampling and multi-start")
+    seed: IntProperty(name="Seed", default=0, min=_RANGE["seed"].lo, max=_RANGE["seed"].hi,
+                      description="Seed for ray sampling and multi-start")
     normalize_terms: BoolProperty(
         name="Relative Weights", default=True,
         description="Divide each objective term by its baseline value, so weights compare relative changes "

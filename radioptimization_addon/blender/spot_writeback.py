@@ -397,7 +397,7 @@ def remove_cosn_spot(light_object) -> None:
 
 
 def save_state(light_object) -> dict:
-    """What Apply may change beyond the properties ``writeback.record_light`` records (JSON-able): the
+    """What Apply may change beyond the properties ``apply.record_light`` records (JSON-able): the
     light type, ``normalize``, ``use_temperature``, and the cos^n parameters, so that
     :func:`restore_state` can rebuild an earlier cos^n spot. (The Emission node's colour, which Apply
     sets to white, is not kept.)"""

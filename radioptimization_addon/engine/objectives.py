@@ -35,10 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import InputError
 from .meshing import CLASS_HORIZONTAL, CLASS_WALL
 from .perception import BrightnessField, Perception
 from .photometry import Y_WEIGHTS
+from .problem import TERMS, ObjectiveTerm
 
 BASE_TERMS = ("energy", "power", "brightness", "non_uniform", "peripheral")
 INDSCAL = {
@@ -46,8 +46,7 @@ INDSCAL = {
     "pleasant": {"brightness": 0.78437, "non_uniform": -0.52679, "peripheral": 0.23984},
     "private": {"brightness": 0.89064, "non_uniform": 0.31562, "peripheral": -0.08648},
 }
-TERMS = BASE_TERMS + tuple(INDSCAL)
-SENSES = ("min", "max")
+assert TERMS == BASE_TERMS + tuple(INDSCAL), "problem.TERMS names the library's terms"
 NON_UNIFORM_EPSILON = 1e-12  # bril², inside the square root
 PERCEPTUAL_TERMS = ("brightness", "non_uniform", "peripheral", *INDSCAL)
 
@@ -77,49 +76,11 @@ class Cotangent:
         return cls(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(k))
 
 
-@dataclass
-class ObjectiveTerm:
-    term: str
-    sense: str = "min"
-    weight: float = 1.0
-
-    @classmethod
-    def from_dict(cls, d: dict, path: str = "goals[0]") -> ObjectiveTerm:
-        if not isinstance(d, dict):
-            raise InputError(f"{path}: expected an object with 'term', 'sense' and 'weight'")
-        unknown = set(d) - {"term", "sense", "weight"}
-        if unknown:
-            raise InputError(
-                f"{path}: unknown key(s) {', '.join(sorted(unknown))} (known: term, sense, weight)"
-            )
-        term, sense, weight = d.get("term"), d.get("sense", "min"), d.get("weight", 1.0)
-        if term not in TERMS:
-            raise InputError(f"{path}.term: '{term}' is not one of {', '.join(TERMS)}")
-        if sense not in SENSES:
-            raise InputError(f"{path}.sense: '{sense}' is not min or max")
-        if (
-            isinstance(weight, bool)
-            or not isinstance(weight, (int, float))
-            or not np.isfinite(weight)
-            or weight < 0
-        ):
-            raise InputError(f"{path}.weight: expected a non-negative number, got {weight!r}")
-        return cls(term, sense, float(weight))
-
-    @property
-    def signed_weight(self) -> float:
-        return self.weight if self.sense == "min" else -self.weight
-
-
 class Objective:
-    """Σ weight · (±1) · term over a list of ObjectiveTerms (minimized)."""
+    """Σ weight · (±1) · term over ObjectiveTerms (problem.py), minimized."""
 
-    def __init__(self, terms: list[ObjectiveTerm] | list[dict] | None = None, path: str = "goals"):
-        terms = terms or []
-        self.terms = [
-            t if isinstance(t, ObjectiveTerm) else ObjectiveTerm.from_dict(t, f"{path}[{i}]")
-            for i, t in enumerate(terms)
-        ]
+    def __init__(self, terms=()):
+        self.terms: list[ObjectiveTerm] = list(terms)
 
     def coefficients(self) -> dict[str, float]:
         """The objective as coefficients on the base terms."""

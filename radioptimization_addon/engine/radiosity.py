@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import InputError, LimitError
+from .errors import LimitError
 from .form_factors import form_factors, ray_offset
 from .lights import Source, build_sources
 from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_elements
@@ -26,6 +26,9 @@ from .solver import SolutionSpan, SolveInfo, Transport
 
 @dataclass
 class Settings:
+    """The engine's settings; their ranges, checked for the spec and the panel alike, are
+    ``problem.SETTING_RANGES``."""
+
     max_element_size: float = 0.25  # metres
     rays_per_side: int = 128  # form-factor rays per element side
     direct_samples: int = 4  # shadow-ray sample points per element for point and spot lights
@@ -35,24 +38,6 @@ class Settings:
     tolerance: float = 1e-6  # relative residual of the radiosity solve
     max_iterations: int = 1000
     threads: int | None = None
-
-    @classmethod
-    def from_dict(cls, d: dict, path: str = "settings") -> Settings:
-        s = cls()
-        for key, value in (d or {}).items():
-            if not hasattr(s, key):
-                raise InputError(f"{path}.{key}: unknown setting (known: {', '.join(cls.__dataclass_fields__)})")
-            expected = type(getattr(s, key)) if getattr(s, key) is not None else int
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, expected) or isinstance(value, bool):
-                raise InputError(f"{path}.{key}: expected {expected.__name__}, got {value!r}")
-            setattr(s, key, value)
-        for key in ("max_element_size", "rays_per_side", "direct_samples", "area_samples", "max_elements",
-                    "tolerance"):
-            if not getattr(s, key) > 0:
-                raise InputError(f"{path}.{key}: must be positive, got {getattr(s, key)!r}")
-        return s
 
 
 def estimated_memory_gb(elements: int, settings: Settings) -> float:

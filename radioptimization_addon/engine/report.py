@@ -11,8 +11,10 @@ import html
 import json
 import math
 
+from .problem import UNITS
+from .results import GoalResult, VariableResult
+
 REPORT_VERSION = 1
-UNITS = {"radiosity": "W/m^2", "illuminance": "lx", "luminance": "cd/m^2", "brightness": "bril", "power": "W"}
 SECONDS_KEYS = ("extract", "form_factors", "solve", "optimize", "total")
 
 
@@ -27,6 +29,17 @@ def _clean(value):
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     return value
+
+
+def variable_rows(variables: list[VariableResult]) -> list[dict]:
+    """Report v1 ``variables``: object, variable, before, after, min, max, unit."""
+    return [{"object": v.object, "variable": v.variable, "before": v.before, "after": v.value, "min": v.min,
+             "max": v.max, "unit": v.unit} for v in variables]
+
+
+def goal_rows(goals: list[GoalResult]) -> list[dict]:
+    """Report v1 ``constraints``: each design goal asked against achieved (``satisfied``: within 1%)."""
+    return [g.as_dict() for g in goals]
 
 
 def build_report(*, input_name: str, blender_version: str, elements: int, seconds: dict, baseline: dict,

@@ -1,32 +1,37 @@
-"""A whole design study on an engine scene: model, baseline, optimization, and the report tables.
+"""The study driver: one design problem on one scene, from the radiosity model to the optimized design.
 
-This is what the headless CLI runs (and what a script would call): ``run_study(scene, spec)`` builds
-the radiosity model, evaluates the baseline, optimizes (unless ``solve_only``) and returns everything
-the report and the write-back need. The tables follow report v1 (design.md §3).
+The headless CLI, the panel's operators and scripts all run a study through ``StudyDriver`` (or
+``run_study``, which runs every step): build the radiosity model (or take a cached one), solve and
+summarize the baseline, set up the optimization (the objective terms' weights divided by their baseline
+magnitudes when ``optimizer.normalize_terms`` is on) and optimize. Results are typed records
+(results.py); the report tables (report.py) are built from them.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import InputError
 from .goals import BoundGoal
 from .objectives import Measures, Objective, TermLibrary
-from .optimize import OptimizationResult, build_problem, optimize
+from .optimize import BoundProblem, OptimizationResult, build_problem, optimize
 from .perception import Perception
+from .problem import DesignProblem, ObjectiveTerm, check_scene
 from .radiosity import RadiosityModel, Solution
-from .spec import Spec, validate_against_scene
+from .results import GoalResult, VariableResult
 
 
 @dataclass
 class StateSummary:
+    """One lighting state: the objective (as optimized), every library term, total power, each goal."""
+
     objective: float
-    terms: dict
+    terms: dict[str, float]
     power_W: float
-    goal_values: list  # exact achieved value per spec constraint
+    goals: list[GoalResult]
 
     def as_dict(self) -> dict:
         return {"objective": self.objective, "terms": dict(self.terms), "power_W": self.power_W}
@@ -34,7 +39,7 @@ class StateSummary:
 
 @dataclass
 class Study:
-    spec: Spec
+    design: DesignProblem
     model: RadiosityModel
     baseline_solution: Solution
     baseline: StateSummary
@@ -43,6 +48,10 @@ class Study:
     final: StateSummary
     seconds: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+
+    @property
+    def variables(self) -> list[VariableResult]:
+        return [] if self.result is None else list(self.result.variables)
 
 
 def measures(model: RadiosityModel, solution: Solution, perception: Perception) -> Measures:
@@ -58,88 +67,116 @@ def measures(model: RadiosityModel, solution: Solution, perception: Perception) 
     )
 
 
-def summarize(model, solution, spec: Spec, perception: Perception) -> StateSummary:
-    """Objective, every library term, total power and the exact goal values of the scene's own state."""
+def summarize(model, solution, design: DesignProblem, perception: Perception, terms=None) -> StateSummary:
+    """Objective (of ``terms``, default the problem's), every library term, total power and the exact
+    goal values of the scene's own state."""
+    terms = design.terms if terms is None else terms
     m = measures(model, solution, perception)
-    terms = TermLibrary(model, perception).values(m)
-    objective = Objective([g.__dict__ for g in spec.goals]).value(terms) if spec.goals else 0.0
-    goal_values = []
-    for i, c in enumerate(spec.constraints):
-        goal = BoundGoal(dict(objects=c.objects, quantity=c.quantity, stat=c.stat, op=c.op, value=c.value),
-                         model, f"constraints[{i}]")
-        goal_values.append(float(goal.exact(m)))
-    return StateSummary(float(objective), {k: float(v) for k, v in terms.items()}, float(terms["power"]),
-                        goal_values)
+    values = TermLibrary(model, perception).values(m)
+    objective = Objective(terms).value(values) if terms else 0.0
+    goals = []
+    for i, goal in enumerate(design.goals):
+        bound = BoundGoal(goal, model, f"constraints[{i}]")
+        achieved = float(bound.exact(m))
+        goals.append(GoalResult(goal, achieved, bound.violation(achieved)))
+    return StateSummary(float(objective), {k: float(v) for k, v in values.items()}, float(values["power"]), goals)
 
 
-def normalized_goals(spec: Spec, baseline_terms: dict) -> list[dict]:
-    """The spec's objective terms, each weight divided by the term's magnitude in the baseline when
+def normalized_terms(design: DesignProblem, baseline_terms: dict) -> tuple[ObjectiveTerm, ...]:
+    """The problem's objective terms, each weight divided by the term's magnitude in the baseline when
     ``optimizer.normalize_terms`` is on (the default): weights then compare *relative* changes ("1% less
     power is worth 1% more clarity"), whatever the terms' units (W, brils, ...). Off, the objective is
     the paper's raw weighted sum (eq. 10). A term that is zero at the baseline keeps its weight."""
-    goals = [dict(g.__dict__) for g in spec.goals]
-    if spec.optimizer.get("normalize_terms", True):
-        for g in goals:
-            scale = abs(float(baseline_terms.get(g["term"], 0.0)))
-            if scale > 1e-12:
-                g["weight"] = g["weight"] / scale
-    return goals
+    if not design.optimizer.normalize_terms:
+        return design.terms
+    out = []
+    for t in design.terms:
+        scale = abs(float(baseline_terms.get(t.term, 0.0)))
+        out.append(replace(t, weight=t.weight / scale) if scale > 1e-12 else t)
+    return tuple(out)
 
 
-def adaptation_of(spec: Spec) -> str:
-    return "differentiated" if spec.optimizer.get("adapt_brightness", True) else "fixed"
+class StudyDriver:
+    """One study, step by step. ``model``: a model already built for the scene (the panel's cache);
+    otherwise ``build_model`` builds it. ``progress(stage, fraction)`` during form factors."""
+
+    def __init__(self, design: DesignProblem, scene=None, model: RadiosityModel | None = None, progress=None):
+        if model is None and scene is None:
+            raise ValueError("a scene or a model")
+        self.design = design
+        self.scene = scene if scene is not None else model.scene
+        self.progress = progress
+        self.model = model
+        self.seconds: dict[str, float] = {}
+        self.perception: Perception | None = None
+        self.baseline_solution: Solution | None = None
+        self.baseline: StateSummary | None = None
+        self.problem: BoundProblem | None = None
+        check_scene(design, self.scene)
+
+    def build_model(self) -> RadiosityModel:
+        if self.model is None:
+            t0 = time.perf_counter()
+            self.model = RadiosityModel(self.scene, self.design.engine_settings(), progress=self.progress)
+            self.seconds["form_factors"] = time.perf_counter() - t0
+        return self.model
+
+    def solve_baseline(self) -> StateSummary:
+        """The scene's own state: solution and summary (objective of the problem's own terms)."""
+        model = self.build_model()
+        t0 = time.perf_counter()
+        self.baseline_solution = model.solve()
+        self.seconds["solve"] = time.perf_counter() - t0
+        self.perception = Perception(model, self.design.optimizer.adaptation)
+        self.baseline = summarize(model, self.baseline_solution, self.design, self.perception)
+        return self.baseline
+
+    def set_up(self) -> BoundProblem:
+        """The optimization problem (the same for the CLI and the panel); the baseline summary then states
+        the objective as optimized (normalized weights)."""
+        design = self.design
+        if not design.free:
+            raise InputError("free: nothing to optimize (no free variables); use --solve-only for a baseline")
+        if not design.terms and not design.goals:
+            raise InputError("goals: no objective terms and no constraints to optimize for")
+        if self.baseline is None:
+            self.solve_baseline()
+        raw = self.baseline
+        terms = normalized_terms(design, raw.terms)
+        self.problem = build_problem(self.build_model(), design, terms=terms)
+        objective = float(Objective(terms).value(raw.terms)) if terms else 0.0
+        self.baseline = StateSummary(objective, raw.terms, raw.power_W, raw.goals)
+        return self.problem
+
+    def optimize(self, on_iteration=None) -> OptimizationResult:
+        """``on_iteration(IterationInfo)`` per optimizer iteration (it may raise ``Cancelled`` to stop with
+        the best design so far)."""
+        t0 = time.perf_counter()
+        problem = self.problem if self.problem is not None else self.set_up()
+        result = optimize(problem, options=self.design.optimizer, seed=self.design.seed, callback=on_iteration)
+        self.seconds["optimize"] = time.perf_counter() - t0
+        return result
+
+    def study(self, result: OptimizationResult | None) -> Study:
+        model = self.build_model()
+        if self.baseline is None:
+            self.solve_baseline()
+        final_solution, final = self.baseline_solution, self.baseline
+        if result is not None:
+            final_solution = result.solution
+            final = StateSummary(float(result.objective), {k: float(v) for k, v in result.terms.items()},
+                                 float(result.terms["power"]), list(result.goals))
+        seconds = {"form_factors": 0.0, "solve": 0.0, "optimize": 0.0, **self.seconds}
+        return Study(self.design, model, self.baseline_solution, self.baseline, result, final_solution, final,
+                     seconds, list(model.warnings) + (list(result.warnings) if result else []))
 
 
-def problem_for(model: RadiosityModel, spec: Spec, baseline_solution: Solution | None = None):
-    """The optimization Problem of a spec on a built model (shared by the CLI and the panel's Optimize):
-    (problem, baseline summary with the objective as optimized)."""
-    if not spec.free:
-        raise InputError("free: nothing to optimize (no free variables); use --solve-only for a baseline")
-    if not spec.goals and not spec.constraints:
-        raise InputError("goals: no objective terms and no constraints to optimize for")
-    perception = Perception(model, adaptation_of(spec))
-    solution = model.solve() if baseline_solution is None else baseline_solution
-    raw = summarize(model, solution, spec, perception)
-    goals = normalized_goals(spec, raw.terms)
-    problem = build_problem(model, [f.__dict__ for f in spec.free], goals, [c.__dict__ for c in spec.constraints],
-                            adaptation=adaptation_of(spec))
-    baseline = StateSummary(float(Objective(goals).value(raw.terms)) if goals else 0.0, raw.terms, raw.power_W,
-                            raw.goal_values)
-    return problem, baseline
-
-
-def run_optimizer(problem, spec: Spec, on_iteration=None) -> OptimizationResult:
-    return optimize(problem, method=spec.optimizer.get("method", "lbfgsb"),
-                    max_iterations=int(spec.optimizer.get("max_iterations", 200)),
-                    starts=int(spec.optimizer.get("multi_start", 1)),
-                    seed=int(spec.engine_settings().seed), callback=on_iteration)
-
-
-def run_study(scene, spec: Spec, progress=None, on_iteration=None, solve_only: bool = False) -> Study:
-    """``progress(stage, fraction)`` during form factors; ``on_iteration(IterationInfo)`` per optimizer
-    iteration (it may raise ``Cancelled`` to stop with the best design so far)."""
-    validate_against_scene(spec, scene)
-    seconds = {}
-    t0 = time.perf_counter()
-    model = RadiosityModel(scene, spec.engine_settings(), progress=progress)
-    seconds["form_factors"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    baseline_solution = model.solve()
-    seconds["solve"] = time.perf_counter() - t0
-    perception = Perception(model, adaptation_of(spec))
-    baseline = summarize(model, baseline_solution, spec, perception)
-    result = None
-    final_solution, final = baseline_solution, baseline
-    t0 = time.perf_counter()
-    if not solve_only:
-        problem, baseline = problem_for(model, spec, baseline_solution)
-        result = run_optimizer(problem, spec, on_iteration)
-        final_solution = result.solution
-        final = StateSummary(float(result.objective), {k: float(v) for k, v in result.terms.items()},
-                             float(result.terms["power"]), [float(g.achieved) for g in result.goals])
-    seconds["optimize"] = time.perf_counter() - t0
-    return Study(spec, model, baseline_solution, baseline, result, final_solution, final, seconds,
-                 list(model.warnings) + (list(result.warnings) if result else []))
+def run_study(scene, design: DesignProblem, progress=None, on_iteration=None, solve_only: bool = False) -> Study:
+    """Every step of a study on an engine scene (what the headless CLI runs)."""
+    driver = StudyDriver(design, scene=scene, progress=progress)
+    driver.solve_baseline()
+    result = None if solve_only else driver.optimize(on_iteration)
+    return driver.study(result)
 
 
 def object_table(model: RadiosityModel, solution: Solution, perception: Perception) -> dict:
@@ -155,27 +192,3 @@ def object_table(model: RadiosityModel, solution: Solution, perception: Percepti
         row["brightness_avg_bril"] = float(bright[mask] @ el.area[mask] / stats.area_m2)
         out[name] = row
     return out
-
-
-def constraint_table(spec: Spec, values: list[float], tolerance: float = 0.01) -> list[dict]:
-    """Report v1 ``constraints``: asked against achieved (``satisfied`` within 1% of the value)."""
-    rows = []
-    for c, v in zip(spec.constraints, values, strict=True):
-        slack = tolerance * max(abs(c.value), 1e-12)
-        if c.op == ">=":
-            ok = v >= c.value - slack
-        elif c.op == "<=":
-            ok = v <= c.value + slack
-        else:
-            ok = abs(v - c.value) <= slack
-        rows.append({"objects": list(c.objects), "quantity": c.quantity, "stat": c.stat, "op": c.op,
-                     "value": c.value, "achieved": float(v), "satisfied": bool(ok)})
-    return rows
-
-
-def variable_table(study: Study) -> list[dict]:
-    """Report v1 ``variables``: object, variable, before, after, min, max."""
-    if study.result is None:
-        return []
-    return [{"object": d["object"], "variable": d["variable"], "before": d.get("before"), "after": d["value"],
-             "min": d.get("min"), "max": d.get("max")} for d in study.result.variables]

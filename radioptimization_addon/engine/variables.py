@@ -3,7 +3,7 @@ radiosity system's sensitivities back to the variables.
 
 A ``VariableSet`` maps a flat vector x (physical units) to a ``LightingState``: source strengths s (K,),
 per-element reflectance ρ (N, 3) and each source's direct irradiance per unit strength U_k (2N, 3).
-Variables (one spec dict each: ``{"object", "variable", "min", "max"}``):
+Variables (one ``problem.FreeVariable`` each: object, variable, min, max):
 
 - ``power``: the strength of a source: Blender power P (W) of point, Blender-cone spot and area lights,
   emission strength S of an emissive mesh, and the emitted flux Φ (W) of a cos^n spot. Default bounds
@@ -14,7 +14,7 @@ Variables (one spec dict each: ``{"object", "variable", "min", "max"}``):
 - ``direction``: a cos^n spot's axis V, two scalars (u, v) ∈ [−1, 1]² around the starting axis V0:
   (p, q) = (u·√(1 − v²/2), v·√(1 − u²/2)) maps the square smoothly onto the unit disc, and
   V = normalize(V0 + tan(θ_max)·(p·t1 + q·t2)) (gnomonic), with t1, t2 ⊥ V0. The direction therefore
-  stays within θ_max of the start (``max`` in degrees, default 80°, at most 89°).
+  stays within θ_max of the start (``max`` in degrees, default 80°, less than 90°).
 - ``exponent``: n of a cos^n spot, default bounds [1, 200], optimized on a log scale.
 
 A Blender-cone spot (kind ``spot_blender``) whose direction or exponent is free becomes a cos^n spot
@@ -38,6 +38,7 @@ so one solve per source gives B(s) = Σ_k s_k B_k (and H, irradiance, R alike) w
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,14 +46,18 @@ import numpy as np
 from . import light_units
 from .errors import InputError
 from .photometry import luminance
+from .problem import (
+    DIRECTION_DEFAULT_DEG,
+    EXPONENT_DEFAULT_MAX,
+    EXPONENT_MIN,
+    REFLECTANCE_MAX,
+    VARIABLE_UNITS,
+    FreeVariable,
+)
 from .radiosity import RadiosityModel, Solution
+from .results import LightSetting, VariableResult
 from .solver import SolveInfo
 
-VARIABLE_KINDS = ("power", "reflectance", "direction", "exponent")
-REFLECTANCE_CHANNEL_MAX = 0.98
-EXPONENT_BOUNDS = (1.0, 200.0)
-DEFAULT_MAX_ANGLE_DEG = 80.0
-MAX_ANGLE_LIMIT_DEG = 89.0
 POWER_DEFAULT_FACTOR = 10.0  # default power upper bound = 10 × initial strength
 POWER_DEFAULT_MAX_IF_ZERO = 1000.0
 SPOT_KINDS = ("spot", "spot_blender")
@@ -135,65 +140,23 @@ def _tangent_basis(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class VariableSet:
     """The free variables of a design problem over a RadiosityModel."""
 
-    def __init__(self, model: RadiosityModel, free: list[dict], path: str = "free"):
+    def __init__(self, model: RadiosityModel, free: Sequence[FreeVariable], path: str = "free"):
+        """``free``: the problem's free variables, already validated (problem.py: names, kinds and
+        bounds, and ``check_scene`` against the model's scene); what is left here depends on the model
+        (default bounds, the per-channel reflectance limit of a coloured object)."""
         self.model = model
         self.warnings: list[str] = []
         el = model.elements
         self.source_index = {src.name: k for k, src in enumerate(model.sources)}
         mesh_ids = {name: i for i, name in enumerate(el.object_names)}
-        light_names = {lamp.name for lamp in model.scene.lights}
-        if not isinstance(free, (list, tuple)):
-            raise InputError(f"{path}: expected a list of variables, got {type(free).__name__}")
-
-        # Parse and check the specs; decide which spots become cos^n spots.
         specs = []
-        seen = set()
-        for i, spec in enumerate(free):
+        for i, f in enumerate(free):
             where = f"{path}[{i}]"
-            if not isinstance(spec, dict):
-                raise InputError(f"{where}: expected an object with 'object' and 'variable'")
-            unknown = set(spec) - {"object", "variable", "min", "max"}
-            if unknown:
-                raise InputError(
-                    f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
-                    "(known: object, variable, min, max)"
-                )
-            name, kind = spec.get("object"), spec.get("variable")
-            if not isinstance(name, str):
-                raise InputError(f"{where}.object: expected an object name, got {name!r}")
-            if kind not in VARIABLE_KINDS:
-                raise InputError(f"{where}.variable: '{kind}' is not one of {', '.join(VARIABLE_KINDS)}")
-            for key in ("min", "max"):
-                val = spec.get(key)
-                if val is not None and (
-                    isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val)
-                ):
-                    raise InputError(f"{where}.{key}: expected a finite number, got {val!r}")
-            if (name, kind) in seen:
-                raise InputError(f"{where}: '{kind}' of '{name}' is listed twice")
-            seen.add((name, kind))
-            if kind == "reflectance":
-                if name not in mesh_ids:
-                    if name in light_names or name in self.source_index:
-                        raise InputError(f"{where}: '{name}' is a light; reflectance applies to mesh objects")
-                    raise InputError(f"{where}.object: unknown object '{name}'")
-            else:
-                if name not in self.source_index:
-                    if name in mesh_ids:
-                        raise InputError(
-                            f"{where}: '{name}' emits no light; '{kind}' applies to "
-                            + ("lights and emissive meshes" if kind == "power" else "spot lights")
-                        )
-                    raise InputError(f"{where}.object: unknown object '{name}'")
-                if (
-                    kind in ("direction", "exponent")
-                    and model.sources[self.source_index[name]].kind not in SPOT_KINDS
-                ):
-                    raise InputError(
-                        f"{where}: '{name}' is a {model.sources[self.source_index[name]].kind} "
-                        f"light; '{kind}' applies to spot lights"
-                    )
-            specs.append((where, name, kind, spec.get("min"), spec.get("max")))
+            if f.variable == "reflectance" and f.object not in mesh_ids:
+                raise InputError(f"{where}: object '{f.object}' has no surface (no faces with area)")
+            if f.variable != "reflectance" and f.object not in self.source_index:
+                raise InputError(f"{where}: '{f.object}' emits no light in the model")
+            specs.append((where, f.object, f.variable, f.min, f.max))
 
         cosn_spots = sorted(
             {self.source_index[n] for _, n, k, _, _ in specs if k in ("direction", "exponent")}
@@ -229,7 +192,7 @@ class VariableSet:
                 v0,
                 t1,
                 t2,
-                np.tan(np.radians(DEFAULT_MAX_ANGLE_DEG)),
+                np.tan(np.radians(DIRECTION_DEFAULT_DEG)),
                 None,
                 None,
                 float(src.exponent),
@@ -246,8 +209,6 @@ class VariableSet:
                     if hi is None
                     else float(hi)
                 )
-                if lo < 0:
-                    raise InputError(f"{where}.min: a power cannot be negative, got {lo}")
                 self._check_bounds(where, lo, hi)
                 self._add(f"{name}", "power", lo, hi, s0, False)
                 self._power.append((start, k))
@@ -264,22 +225,18 @@ class VariableSet:
                     base = np.ones_like(base)
                     y0 = 1.0
                     self.warnings.append(f"'{name}' is black; its free reflectance is grey")
-                limit = REFLECTANCE_CHANNEL_MAX * y0 / float(base.max())
+                limit = REFLECTANCE_MAX * y0 / float(base.max())
                 lo = 0.0 if lo is None else float(lo)
-                if hi is not None and hi > 1.0:
-                    raise InputError(f"{where}.max: a reflectance cannot exceed 1, got {hi}")
-                if lo < 0:
-                    raise InputError(f"{where}.min: a reflectance cannot be negative, got {lo}")
                 if hi is None or hi > limit:
                     if hi is not None:
                         self.warnings.append(
                             f"{where}.max: limited to {limit:.4f} so that no colour channel of "
-                            f"'{name}' exceeds {REFLECTANCE_CHANNEL_MAX}"
+                            f"'{name}' exceeds {REFLECTANCE_MAX}"
                         )
                     hi = limit
                 if lo >= hi:
                     raise InputError(
-                        f"{where}.min: {lo} must be below the upper bound {hi:.4f} (0.98 per "
+                        f"{where}.min: {lo} must be below the upper bound {hi:.4f} ({REFLECTANCE_MAX} per "
                         f"channel limits the luminance of '{name}' to {limit:.4f})"
                     )
                 self._add(name, "reflectance", lo, hi, y0, False)
@@ -295,17 +252,7 @@ class VariableSet:
                 )
             elif kind == "direction":
                 k = self.source_index[name]
-                if lo is not None:
-                    raise InputError(
-                        f"{where}.min: a direction has no minimum; 'max' is the largest angle "
-                        "(degrees) from the starting direction"
-                    )
-                angle = DEFAULT_MAX_ANGLE_DEG if hi is None else float(hi)
-                if not 0 < angle <= MAX_ANGLE_LIMIT_DEG:
-                    raise InputError(
-                        f"{where}.max: the largest angle from the starting direction must be in "
-                        f"(0, {MAX_ANGLE_LIMIT_DEG:g}] degrees, got {angle}"
-                    )
+                angle = DIRECTION_DEFAULT_DEG if hi is None else float(hi)
                 spot = self.spots[k]
                 spot.tan_max = float(np.tan(np.radians(angle)))
                 spot.direction_index = start
@@ -322,10 +269,8 @@ class VariableSet:
                 )
             else:  # exponent
                 k = self.source_index[name]
-                lo = EXPONENT_BOUNDS[0] if lo is None else float(lo)
-                hi = EXPONENT_BOUNDS[1] if hi is None else float(hi)
-                if lo < 1:
-                    raise InputError(f"{where}.min: a spot exponent must be at least 1, got {lo}")
+                lo = EXPONENT_MIN if lo is None else float(lo)
+                hi = EXPONENT_DEFAULT_MAX if hi is None else float(hi)
                 self._check_bounds(where, lo, hi)
                 spot = self.spots[k]
                 spot.exponent_index = start
@@ -351,7 +296,7 @@ class VariableSet:
     @staticmethod
     def _check_bounds(where, lo, hi):
         if not lo < hi:
-            raise InputError(f"{where}: min ({lo}) must be less than max ({hi})")
+            raise InputError(f"{where}: impossible bounds: min ({lo}) must be less than max ({hi})")
 
     def _add(self, name, label, lo, hi, start, log):
         self._lower.append(lo)
@@ -503,26 +448,20 @@ class VariableSet:
                 out.append(float(x[var.index.start]))
         return out
 
-    def results(self, x: np.ndarray) -> list[dict]:
-        """One dict per variable: object, variable, value, before, min, max (direction: max = the
-        largest angle in degrees; reflectance adds ``scale``, the factor applied to the object's
-        colour; power of a cos^n spot is its flux in W)."""
+    def results(self, x: np.ndarray) -> list[VariableResult]:
+        """Each variable before and at x (direction: max = the largest angle in degrees; reflectance:
+        ``scale``, the factor applied to the object's colour; power of a cos^n spot is its flux in W)."""
         out = []
         for var, value in zip(self.variables, self.values(x), strict=True):
-            d = {
-                "object": var.object,
-                "variable": var.variable,
-                "value": value,
-                "before": var.before,
-                "min": var.lower,
-                "max": var.upper,
-            }
+            scale = 1.0
             if var.variable == "reflectance":
-                d["scale"] = value / var.before if var.before else 0.0
-            out.append(d)
+                scale = value / var.before if var.before else 0.0
+            emissive = var.variable == "power" and self.model.sources[var.source].kind == "emissive"
+            unit = "" if emissive else VARIABLE_UNITS[var.variable]
+            out.append(VariableResult(var.object, var.variable, value, var.before, var.lower, var.upper, unit, scale))
         return out
 
-    def light_settings(self, x: np.ndarray) -> list[dict]:
+    def light_settings(self, x: np.ndarray) -> list[LightSetting]:
         """For every source touched by a variable, what to write back: strength, emitted flux, and for
         cos^n spots direction, exponent, the Blender power of equal on-axis intensity and the closest
         Blender cone."""
@@ -531,25 +470,22 @@ class VariableSet:
         out = []
         for k in touched:
             src = self.model.sources[k]
-            kind = "spot" if k in self.spots else src.kind
-            d = {
-                "object": src.name,
-                "kind": kind,
-                "strength": float(state.strengths[k]),
-                "flux_W": float(state.emitted_flux[k]),
-            }
+            common = dict(object=src.name, kind="spot" if k in self.spots else src.kind,
+                          strength=float(state.strengths[k]), flux_W=float(state.emitted_flux[k]))
             if k in self.spots:
                 n = state.spot_exponent[k]
                 size, blend = light_units.cone_for_cosn(n)
-                d.update(
+                out.append(LightSetting(
+                    **common,
                     direction=state.spot_direction[k].tolist(),
                     exponent=float(n),
                     blender_power_W=float(light_units.cosn_blender_power(state.strengths[k], n)),
                     spot_size=float(size),
                     spot_blend=float(blend),
                     converted=k in self.converted,
-                )
-            out.append(d)
+                ))
+            else:
+                out.append(LightSetting(**common))
         return out
 
 

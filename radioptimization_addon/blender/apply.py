@@ -1,6 +1,10 @@
-"""Results back into Blender: the ``Radiosity`` colour attribute, element-resolution result meshes, the
-viewport switch, and Apply/Revert of optimized variables (light power, spot aim and cos^n beam,
-emission strength, material base colour) with an exact, saved record of what was replaced.
+"""Apply and Revert: the optimized design into the scene (light power, spot aim and cos^n beam, emission
+strength, material base colour) with an exact, saved record of what was replaced.
+
+- ``DesignPlan``: what Apply writes, built from an optimization's typed records (``plan_for``) and saved
+  in the .blend (``scene.radiopt.result_plan``, JSON) so that Apply works after a reload.
+- ``apply_plan``: writes a plan through a ``Recorder``, which keeps each replaced value once (Apply after
+  Apply still reverts to the original) in ``scene.radiopt.backup``; ``revert`` undoes it.
 
 Only data-API writes; no numerics beyond unit conversion.
 """
@@ -9,202 +13,129 @@ from __future__ import annotations
 
 import json
 import warnings
-from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, fields
 
 import bpy
 import numpy as np
 
-from ..engine.photometry import luminance
+from ..engine.results import LightSetting
 
-ATTRIBUTE = "Radiosity"
-RESULTS_COLLECTION = "Radioptimization Results"
-RESULT_TAG = "radiopt_result"  # custom property on result objects (value: the source object's name)
-RESULT_SUFFIX = " Radiosity"
-MAX_CHANNEL = 1.0
-# Solid shading colour type that shows the active colour attribute (UI name "Attribute", RNA id VERTEX).
-ATTRIBUTE_COLOR_TYPE = "VERTEX"  # base colour channels are clamped to this when a reflectance is applied
+MAX_CHANNEL = 1.0  # base colour channels are clamped to this when a reflectance is applied
+PLAN_VERSION = 1
 
 
-# --------------------------------------------------------------------------- Radiosity colour attribute
+# ================================================================================== the design plan
 
 
-def _ensure_attribute(mesh):
-    attrs = mesh.color_attributes
-    attr = attrs.get(ATTRIBUTE)
-    if attr is not None and (attr.data_type != "FLOAT_COLOR" or attr.domain != "CORNER"):
-        attrs.remove(attr)
-        attr = None
-    if attr is None:
-        attr = attrs.new(ATTRIBUTE, "FLOAT_COLOR", "CORNER")
-    return attr
+@dataclass
+class PlannedLight:
+    """One light source's new setting, with the engine strength and the Blender value it started from
+    (their ratio carries any unit conversion the extraction made)."""
+
+    setting: LightSetting
+    before: float | None = None
+    raw_before: float | None = None
 
 
-def write_corner_colors(mesh, rgb: np.ndarray) -> None:
-    """Store (corners, 3) radiance as the FLOAT_COLOR CORNER attribute ``Radiosity`` (alpha 1)."""
-    attr = _ensure_attribute(mesh)
-    rgba = np.ones((len(rgb), 4), dtype=np.float32)
-    rgba[:, :3] = rgb
-    attr.data.foreach_set("color", rgba.reshape(-1))
-    mesh.update_tag()
+@dataclass
+class PlannedReflector:
+    object: str
+    scale: float  # factor on the object's colours
+    value: float  # the new reflectance (luminance)
 
 
-def read_corner_colors(mesh) -> np.ndarray | None:
-    attr = mesh.color_attributes.get(ATTRIBUTE)
-    if attr is None:
-        return None
-    buf = np.empty(len(attr.data) * 4, dtype=np.float32)
-    attr.data.foreach_get("color", buf)
-    return buf.reshape(-1, 4)[:, :3].astype(np.float64)
+@dataclass
+class DesignPlan:
+    lights: list[PlannedLight] = field(default_factory=list)
+    reflectors: list[PlannedReflector] = field(default_factory=list)
+
+    def to_json(self) -> str:
+        lights = [{**asdict(p.setting), "before": p.before, "raw_before": p.raw_before} for p in self.lights]
+        return json.dumps({"version": PLAN_VERSION, "lights": lights,
+                           "reflectors": [asdict(r) for r in self.reflectors]})
+
+    @classmethod
+    def from_json(cls, text: str) -> DesignPlan:
+        data = json.loads(text or "{}")
+        known = {f.name for f in fields(LightSetting)}
+        lights = [PlannedLight(LightSetting(**{k: v for k, v in d.items() if k in known}), d.get("before"),
+                               d.get("raw_before")) for d in data.get("lights", [])]
+        reflectors = [PlannedReflector(d["object"], float(d["scale"]), float(d["value"]))
+                      for d in data.get("reflectors", [])]
+        return cls(lights, reflectors)
 
 
-def attribute_targets(names: Iterable[str], corner_counts: dict[str, int]) -> tuple[dict, list[str], list[str]]:
-    """Which engine objects get the attribute on their own mesh.
+def plan_for(result, before_strengths: dict, raw_strengths: dict) -> DesignPlan:
+    """The plan of an OptimizationResult: per touched light source its new setting and where it started;
+    per free reflector the factor on its colours."""
+    lights = [PlannedLight(s, before_strengths.get(s.object), raw_strengths.get(s.object)) for s in result.lights]
+    reflectors = [PlannedReflector(v.object, float(v.scale), float(v.value)) for v in result.variables
+                  if v.variable == "reflectance"]
+    return DesignPlan(lights, reflectors)
 
-    Returns ({name: mesh} written in place, [names that need a result mesh], [one-line notes]). The
-    own mesh is used only when it is a mesh whose corner count equals the evaluated one (modifiers
-    that change topology would misplace the colours) and no other object shares it.
-    """
-    targets, fallback, notes = {}, [], []
-    for name in names:
+
+def store_design(bscene, variables, plan: DesignPlan) -> None:
+    """Keep an optimized design in the .blend: its variables for display and the plan Apply writes."""
+    from .stats import store_variables
+
+    store_variables(bscene, variables)
+    bscene.radiopt.result_plan = plan.to_json()
+
+
+def stored_plan(bscene) -> DesignPlan:
+    return DesignPlan.from_json(bscene.radiopt.result_plan)
+
+
+def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
+    """Write the design into the scene, recording the replaced values (one Recorder, so Apply after Apply
+    still reverts to the original). Returns (notes, number of objects changed)."""
+    from . import spot_writeback
+
+    notes: list[str] = []
+    rec = Recorder(load_backup(bscene))
+    count = 0
+    for planned in plan.lights:
+        light = planned.setting
+        name = light.object
         obj = bpy.data.objects.get(name)
         if obj is None:
-            fallback.append(name)  # an instance ("Chair [2]") or a realized object: result mesh only
+            notes.append(f"'{name}' no longer exists; its result is not applied")
             continue
-        if obj.type != "MESH":
-            fallback.append(name)
-            notes.append(f"'{name}' is a {obj.type.lower()} object: its colours go to a result mesh")
-            continue
-        mesh = obj.data
-        if len(mesh.loops) != corner_counts[name]:
-            fallback.append(name)
-            notes.append(f"'{name}': modifiers change its corners ({len(mesh.loops)} -> {corner_counts[name]}); "
-                         "its colours go to a result mesh")
-            continue
-        if mesh.users > 1 and any(o.data == mesh and o.name != name for o in bpy.data.objects):
-            fallback.append(name)
-            notes.append(f"'{name}' shares its mesh '{mesh.name}' with other objects: its colours go to a "
-                         "result mesh")
-            continue
-        targets[name] = mesh
-    return targets, fallback, notes
-
-
-def write_radiosity(model, solution, result_meshes: bool = False, corner=None) -> list[str]:
-    """Write ``model.corner_radiance(solution)`` to every object's ``Radiosity`` attribute; objects
-    whose own mesh cannot take it (and all objects when ``result_meshes``) get an element-resolution
-    result mesh. Returns notes for the user. The original geometry is never changed."""
-    corner = model.corner_radiance(solution) if corner is None else corner
-    targets, fallback, notes = attribute_targets(corner, {k: len(v) for k, v in corner.items()})
-    for name, mesh in targets.items():
-        write_corner_colors(mesh, corner[name])
-    wanted = set(corner) if result_meshes else set(fallback)
-    write_result_meshes(model, solution, wanted)
-    return notes
-
-
-def clear_radiosity(objects: Iterable | None = None) -> None:
-    for obj in objects if objects is not None else bpy.data.objects:
-        if obj.type == "MESH" and obj.data.color_attributes.get(ATTRIBUTE) is not None:
-            obj.data.color_attributes.remove(obj.data.color_attributes[ATTRIBUTE])
-
-
-# ------------------------------------------------------------------------------------------ result meshes
-
-
-def _results_collection(bscene, create: bool):
-    col = bpy.data.collections.get(RESULTS_COLLECTION)
-    if col is None and create:
-        col = bpy.data.collections.new(RESULTS_COLLECTION)
-    if col is not None and create and col.name not in bscene.collection.children:
-        bscene.collection.children.link(col)
-    return col
-
-
-def remove_result_meshes(keep: set[str] | None = None) -> None:
-    for obj in [o for o in bpy.data.objects if RESULT_TAG in o]:
-        if keep is not None and obj[RESULT_TAG] in keep:
-            continue
-        mesh = obj.data
-        bpy.data.objects.remove(obj)
-        if mesh is not None and mesh.users == 0:
-            bpy.data.meshes.remove(mesh)
-
-
-def element_colors(model, solution) -> np.ndarray:
-    """Per element (N, 3) outgoing radiance B/π of its visible side."""
-    return model.element_values(solution.radiosity) / np.pi
-
-
-def write_result_meshes(model, solution, names: set[str], bscene=None) -> None:
-    """One mesh per named engine object, one triangle per radiosity element, coloured flat with the
-    element's B/π, in the collection "Radioptimization Results" (hidden from rendering, excluded from the
-    model). Result meshes of other objects are removed."""
-    bscene = bscene or bpy.context.scene
-    remove_result_meshes(keep=None)
-    if not names:
-        return
-    el = model.elements
-    colors = element_colors(model, solution)
-    scale = float(bscene.unit_settings.scale_length) or 1.0
-    col = _results_collection(bscene, create=True)
-    for oid, name in enumerate(el.object_names):
-        if name not in names:
-            continue
-        idx = np.nonzero(el.object_id == oid)[0]
-        if not len(idx):
-            continue
-        verts = el.tri[idx].reshape(-1, 3) / scale
-        faces = np.arange(3 * len(idx)).reshape(-1, 3)
-        mesh = bpy.data.meshes.new(name + RESULT_SUFFIX)
-        mesh.from_pydata(verts.tolist(), [], faces.tolist())
-        mesh.update()
-        write_corner_colors(mesh, np.repeat(colors[idx], 3, axis=0))
-        obj = bpy.data.objects.new(name + RESULT_SUFFIX, mesh)
-        obj[RESULT_TAG] = name
-        obj.hide_render = True
-        obj.radiopt.include = False
-        col.objects.link(obj)
-
-
-def result_objects() -> list:
-    return [o for o in bpy.data.objects if RESULT_TAG in o]
-
-
-# ------------------------------------------------------------------------------------------- viewport
-
-
-def show_attribute_colors(objects: Iterable | None = None) -> int:
-    """Make ``Radiosity`` the active colour attribute of the meshes that have it and switch every 3D
-    viewport to Solid shading with attribute colours. Returns the number of viewports switched."""
-    for obj in objects if objects is not None else bpy.data.objects:
-        if obj.type == "MESH":
-            attrs = obj.data.color_attributes
-            attr = attrs.get(ATTRIBUTE)
-            if attr is not None:
-                attrs.active_color = attr
-    switched = 0
-    for screen in bpy.data.screens:
-        for area in screen.areas:
-            if area.type != "VIEW_3D":
+        if light.kind == "spot":
+            if obj.type != "LIGHT":
+                notes.append(f"'{name}' is no longer a light; its result is not applied")
                 continue
-            for space in area.spaces:
-                if space.type == "VIEW_3D":
-                    space.shading.type = "SOLID"
-                    space.shading.color_type = ATTRIBUTE_COLOR_TYPE
-                    switched += 1
-            area.tag_redraw()
-    return switched
+            exponent, direction = light.exponent, light.direction
+            if exponent is None or direction is None:  # an applied cos^n spot whose power alone was free
+                current = spot_writeback.read_cosn_spot(obj)
+                if current is None:
+                    notes.append(f"'{name}' is no longer a cos^n spot; its result is not applied")
+                    continue
+                exponent = current[1] if exponent is None else exponent
+                direction = current[2] if direction is None else direction
+            apply_spot(obj, light.strength, exponent, direction, rec)
+        elif light.kind == "emissive":
+            before = planned.before or 0.0
+            ratio = light.strength / before if before else 0.0
+            apply_emission(obj, ratio, rec, notes, value=None if before else light.strength)
+        else:
+            if obj.type != "LIGHT":
+                notes.append(f"'{name}' is no longer a light; its result is not applied")
+                continue
+            set_light_power(obj, light.strength, rec, planned.before, planned.raw_before)
+        count += 1
+    for refl in plan.reflectors:
+        obj = bpy.data.objects.get(refl.object)
+        if obj is None:
+            notes.append(f"'{refl.object}' no longer exists; its reflectance is not applied")
+            continue
+        apply_reflectance(obj, refl.scale, rec, notes)
+        count += 1
+    save_backup(bscene, rec.steps)
+    return notes, count
 
 
-def redraw_viewports() -> None:
-    wm = bpy.context.window_manager
-    for window in wm.windows if wm else []:
-        for area in window.screen.areas:
-            if area.type in ("VIEW_3D", "PROPERTIES"):
-                area.tag_redraw()
-
-
-# ============================================================================== Apply / Revert
+# ================================================================================ the replaced values
 
 # The pre-Apply record (JSON in ``scene.radiopt.backup``) is a list of restore steps, undone in reverse:
 #   {"op": "set", "id": [collection, name], "path": rna path, "value": v}
@@ -575,7 +506,3 @@ def revert(steps: list[dict]) -> list[str]:
                 continue
             spot_writeback.restore_state(obj, step["state"])
     return notes
-
-
-def luminance_of(rgb) -> float:
-    return float(luminance(np.asarray(rgb, dtype=float)))

@@ -1,0 +1,346 @@
+"""A design problem over a radiosity model: evaluation of a design x and exact gradients (paper §4.4).
+
+``BoundProblem(model, free, terms, goals)`` evaluates a design x: the lighting state (variables.py), one
+radiosity solve (warm-started from the previous ones), the per-element measures (B, irradiance,
+brightness), every objective term (objectives.py) and every goal (goals.py). Its ``gradient`` returns
+∂/∂x of any combination  a · objective + Σ_j b_j · goal_j  with
+
+- ``"adjoint"`` (default): exact, one transposed solve per channel for all variables at once. With
+  g_B = ∂f/∂B, g_I = ∂f/∂irradiance on the active sides (the objective's and goals' cotangent, pulled
+  back through perception), solve (I − Fᵀ diag ρ) λ = g_B + Fᵀ g_I; then ∂f/∂ρ = λ ∘ irradiance,
+  ∂f/∂H = g_I + ρ ∘ λ, ∂f/∂E = g_B, which variables.py chains to powers, reflectances, spot directions
+  and exponents. Power-only problems skip all solves: B is linear in the strengths, and
+  ``InfluenceFactors`` (one solve per free source, once) give B, irradiance and ∂f/∂s in O(N·K).
+- ``"finite_difference"``: the paper's estimate (§4.4): per variable a forward step of 10⁻⁶ in
+  normalized coordinates, solved as a *delta* system (I − ρ'F) ΔR = (ρ'∘H' − ρ∘H) + (ρ' − ρ)∘F R
+  (the paper's shooting of the delta emission), so it stays accurate at the solver's tolerance. For
+  verification and the benchmark.
+
+Every forward solve starts from the least-residual combination of the last ``WARM_SOLUTIONS``
+solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's; adjoint solves stop
+at ``adjoint_tolerance`` (the optimizers set it, multistart.py); a gradient asked again for the same
+evaluation and coefficients (a line search landing on a cached point) is not solved again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..goals import BoundGoal
+from ..objectives import Cotangent, Measures, Objective, TermLibrary
+from ..perception import Perception
+from ..problem import DesignGoal, DesignProblem, FreeVariable, ObjectiveTerm, check_scene
+from ..radiosity import RadiosityModel, Solution
+from ..results import GoalResult
+from ..solver import SolutionSpan
+from ..variables import InfluenceFactors, LightingState, VariableSet
+
+GRADIENT_MODES = ("adjoint", "finite_difference")
+FD_STEP = 1e-6  # normalized coordinates
+CACHE_SIZE = 16
+WARM_SOLUTIONS = 12  # recent solutions whose best combination starts the next solve (solver.SolutionSpan)
+NEAR_DUPLICATE = 1e-10  # designs this close (max normalized distance) share one evaluation (evaluate)
+
+
+@dataclass
+class Evaluation:
+    """A design x, solved and measured."""
+
+    x: np.ndarray
+    state: LightingState
+    solution: Solution
+    measures: Measures
+    terms: dict[str, float]
+    objective: float
+    goal_smooth: np.ndarray  # smooth stats (what gradients see)
+    goal_exact: np.ndarray  # exact min / max / avg (what is reported)
+    worst_violation: float  # max normalized violation of the exact stats (0 without goals)
+    goals_met: bool  # every goal satisfied (DesignGoal.satisfied: within 1% of its value)
+
+
+
+class _InfluenceSolution:
+    """The Solution of a power-only evaluation, combined from the influence factors when first read (an
+    optimizer's evaluations use the elements' fields only)."""
+
+    def __init__(self, influence: InfluenceFactors, strengths: np.ndarray):
+        self._influence, self._strengths = influence, np.array(strengths, dtype=np.float64)
+        self._solution: Solution | None = None
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if self._solution is None:
+            self._solution = self._influence.solution(self._strengths)
+        return getattr(self._solution, name)
+
+
+
+class BoundProblem:
+    """A design problem's terms and goals over a model's VariableSet, with values and exact gradients."""
+
+    def __init__(
+        self,
+        model: RadiosityModel,
+        free: Sequence[FreeVariable],
+        terms: Sequence[ObjectiveTerm] = (),
+        goals: Sequence[DesignGoal] = (),
+        adaptation: str = "differentiated",
+        gradient: str = "adjoint",
+        use_influence: bool | None = None,
+    ):
+        if gradient not in GRADIENT_MODES:
+            raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
+        self.model = model
+        self.variables = VariableSet(model, free)
+        if self.variables.size == 0:
+            raise InputError("free: no free variables to optimize")
+        self.objective = Objective(terms)
+        self.perception = Perception(model, adaptation)
+        self.library = TermLibrary(model, self.perception)
+        self.goals = [BoundGoal(g, model, f"constraints[{i}]") for i, g in enumerate(goals)]
+        self.gradient_mode = gradient
+        self.coefficients = self.objective.coefficients()
+        self.evaluations = 0
+        self.gradient_evaluations = 0
+        self.solve_seconds = 0.0
+        self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()
+        self._warm_adjoint: dict[str, SolutionSpan] = {}  # per kind of scalar (gradient's tag)
+        self.reset()  # and: the forward solves' span, no last gradient
+        self.adjoint_tolerance: float | None = None  # None: the model's (Settings.tolerance)
+        if use_influence is None:
+            use_influence = self.variables.power_only and gradient == "adjoint"
+        self.influence = None
+        if use_influence:
+            if not self.variables.power_only:
+                raise InputError("influence factors need a power-only problem")
+            t0 = time.perf_counter()
+            self.influence = InfluenceFactors(
+                model,
+                units=self.variables.base_units,
+                sources=sorted({k for _, k in self.variables.power_variables}),
+                strengths=self.variables.base_strengths,
+            )
+            self.solve_seconds += time.perf_counter() - t0
+        start = self.evaluate(self.variables.initial)
+        for g, value in zip(self.goals, start.goal_smooth, strict=True):
+            g.set_scale(value)
+        self._cache.clear()
+        self.start = self.evaluate(self.variables.initial)
+
+    # ---- evaluation ----
+    def reset(self):
+        """Forget cached evaluations and warm starts (the next solves start cold)."""
+        self._cache.clear()
+        self._warm_forward = SolutionSpan(self.model.n_active, WARM_SOLUTIONS)  # forward solves start from it
+        self._warm_adjoint.clear()
+        self._last_gradient: tuple | None = None  # (evaluation, arguments, gradient) of the last call
+
+    @property
+    def n_goals(self) -> int:
+        return len(self.goals)
+
+    def evaluate(self, x: np.ndarray) -> Evaluation:
+        x = np.asarray(x, dtype=np.float64)
+        key = x.tobytes()
+        hit = self._cache.get(key)
+        if hit is None and self._cache:
+            # A line search that has shrunk its step below the solver's resolution asks for points 1e-13
+            # apart; re-solving each from another warm start returns noise of the tolerance's size
+            # (measured: up to 40 solves per search). Such a point gets its neighbour's evaluation.
+            z = self.variables.to_unit(x)
+            for k, ev in reversed(self._cache.items()):
+                if np.max(np.abs(self.variables.to_unit(ev.x) - z)) <= NEAR_DUPLICATE:
+                    key, hit = k, ev
+                    break
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        state = self.variables.state(x)
+        t0 = time.perf_counter()
+        fields = None
+        if self.influence is not None:
+            solution = _InfluenceSolution(self.influence, state.strengths)
+            fields = self.influence.element_fields(state.strengths)
+        else:
+            solution = self.model.solve(state.strengths, state.reflectance, state.units, x0=self._warm_forward)
+        self.solve_seconds += time.perf_counter() - t0
+        ev = self._measure(x, state, solution, fields)
+        self.evaluations += 1
+        self._cache[key] = ev
+        if len(self._cache) > CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return ev
+
+    def _measure(self, x, state: LightingState, solution: Solution, fields=None) -> Evaluation:
+        """``fields``: the elements' (B, irradiance) when known (influence factors), else from the solution."""
+        if fields is None:
+            fields = self.model.element_values(solution.radiosity), self.model.element_values(solution.irradiance)
+        b, h = fields
+        m = Measures(b, h, self.perception.evaluate(b), state.strengths, state.flux_per_strength)
+        terms = self.library.values(m)
+        smooth = np.array([g.smooth(m) for g in self.goals])
+        exact = np.array([g.exact(m) for g in self.goals])
+        worst = max((g.violation(v) for g, v in zip(self.goals, exact, strict=True)), default=0.0)
+        met = all(g.goal.satisfied(v) for g, v in zip(self.goals, exact, strict=True))
+        return Evaluation(x, state, solution, m, terms, self.objective.value(terms), smooth, exact, worst, met)
+
+    def goal_results(self, ev: Evaluation) -> list[GoalResult]:
+        return [GoalResult(g.goal, float(v), g.violation(v)) for g, v in zip(self.goals, ev.goal_exact, strict=True)]
+
+    def scalar(
+        self,
+        ev: Evaluation,
+        objective_coef: float,
+        goal_coefs: np.ndarray | None,
+        element_coefs: dict[int, np.ndarray] | None = None,
+    ) -> float:
+        """The scalar whose gradient ``gradient`` returns (same arguments)."""
+        value = objective_coef * ev.objective
+        if goal_coefs is not None and len(goal_coefs):
+            value += float(np.dot(goal_coefs, ev.goal_smooth))
+        for j, coefs in (element_coefs or {}).items():
+            value += float(coefs @ self.goals[j].element_constraints(ev.measures))
+        return value
+
+    # ---- gradients ----
+    def gradient(
+        self,
+        ev: Evaluation,
+        objective_coef: float = 1.0,
+        goal_coefs: np.ndarray | None = None,
+        tag: str = "merit",
+        mode: str | None = None,
+        element_coefs: dict[int, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """∂/∂x (physical units) of  objective_coef · objective + Σ_j goal_coefs[j] · smooth goal j
+        + Σ_j Σ_i element_coefs[j][i] · c_ij  (c_ij: goal j's per-element constraints, elementwise goals).
+        ``tag`` names the warm start of the adjoint solve (one per kind of scalar)."""
+        mode = mode or self.gradient_mode
+        # A line search that lands on a cached evaluation asks again with the same coefficients.
+        args = (tag, mode, float(objective_coef), None if goal_coefs is None else np.asarray(goal_coefs).tobytes(),
+                tuple((j, np.asarray(c).tobytes()) for j, c in sorted((element_coefs or {}).items())))
+        last = self._last_gradient
+        if last is not None and last[0] is ev and last[1] == args:
+            return last[2].copy()
+        grad = self._gradient(ev, objective_coef, goal_coefs, tag, mode, element_coefs)
+        self._last_gradient = (ev, args, grad)
+        return grad.copy()
+
+    def _gradient(self, ev, objective_coef, goal_coefs, tag, mode, element_coefs) -> np.ndarray:
+        self.gradient_evaluations += 1
+        if mode == "finite_difference":
+            return self._finite_difference(ev, objective_coef, goal_coefs, element_coefs)
+        model = self.model
+        n, k = model.elements.count, len(model.sources)
+        cot = Cotangent.zeros(n, k)
+        if objective_coef:
+            self.library.add_cotangent(ev.measures, self.coefficients, cot, objective_coef)
+        if goal_coefs is not None:
+            for g, c in zip(self.goals, goal_coefs, strict=True):
+                g.add_cotangent(ev.measures, float(c), cot)
+        for j, coefs in (element_coefs or {}).items():
+            self.goals[j].add_element_cotangent(ev.measures, coefs, cot)
+        d_b = cot.radiosity
+        if np.any(cot.brightness):
+            d_b = d_b + self.perception.vjp(ev.measures.field, cot.brightness)
+        if self.influence is not None:
+            ds = self.influence.strength_gradient(d_b, cot.irradiance) + cot.strength
+            grad = np.zeros(self.variables.size)
+            for i, src in self.variables.power_variables:
+                grad[i] = ds[src]
+            return grad
+        na = model.n_active
+        g_b = np.zeros((na, 3))
+        g_i = np.zeros((na, 3))
+        ok = model.primary >= 0
+        g_b[model.primary[ok]] = d_b[ok]
+        g_i[model.primary[ok]] = cot.irradiance[ok]
+        t0 = time.perf_counter()
+        tr = model.transport
+        rho = model.side_values(ev.state.reflectance)
+        if tag not in self._warm_adjoint:
+            self._warm_adjoint[tag] = SolutionSpan(na, WARM_SOLUTIONS)
+        lam, _ = tr.solve_adjoint(
+            rho, g_b + tr.spread(g_i), x0=self._warm_adjoint[tag],
+            tolerance=self.adjoint_tolerance,
+        )
+        self.solve_seconds += time.perf_counter() - t0
+        return self.variables.gradient(
+            ev.x,
+            ev.state,
+            d_direct=g_i + rho * lam,
+            d_emission=g_b,
+            d_side_reflectance=lam * ev.solution.irradiance,
+            d_strength=cot.strength,
+        )
+
+    def _delta_solution(self, base: Evaluation, state: LightingState) -> Solution:
+        """The solution at a nearby state, solved for the change ΔR = R' − R (the paper's shooting of
+        the delta emission): (I − ρ'F) ΔR = (ρ'∘H' − ρ∘H) + (ρ' − ρ)∘(F R). The base solve's own
+        residual is left out, so differences stay accurate at any solver tolerance."""
+        model = self.model
+        tr = model.transport
+        rho0 = model.side_values(base.state.reflectance)
+        rho = model.side_values(state.reflectance)
+        h = model.direct(state.strengths, state.units)
+        e = model.emission(state.strengths)
+        r = base.solution.reflected
+        fr = tr.gather(r)
+        rhs = rho * h - rho0 * base.solution.direct + (rho - rho0) * fr
+        dr, info = tr.solve(rho, rhs)
+        r_new = r + dr
+        return Solution(
+            radiosity=e + r_new,
+            reflected=r_new,
+            irradiance=h + fr + info.product,  # F R' = F R + F ΔR, the latter from the solve
+            direct=h,
+            info=base.solution.info,
+        )
+
+    def _finite_difference(
+        self, ev: Evaluation, objective_coef, goal_coefs, element_coefs=None
+    ) -> np.ndarray:
+        v = self.variables
+        z0 = v.to_unit(ev.x)
+        f0 = self.scalar(ev, objective_coef, goal_coefs, element_coefs)
+        dz = np.zeros(v.size)
+        t0 = time.perf_counter()
+        for j in range(v.size):
+            step = FD_STEP if z0[j] + FD_STEP <= 1.0 else -FD_STEP
+            z = z0.copy()
+            z[j] += step
+            x = v.from_unit(z)
+            state = v.state(x)
+            if self.influence is not None:
+                sol = _InfluenceSolution(self.influence, state.strengths)
+                perturbed = self._measure(x, state, sol, self.influence.element_fields(state.strengths))
+            else:
+                perturbed = self._measure(x, state, self._delta_solution(ev, state))
+            dz[j] = (self.scalar(perturbed, objective_coef, goal_coefs, element_coefs) - f0) / step
+        self.solve_seconds += time.perf_counter() - t0
+        return dz / v.unit_scale(z0)
+
+    # ---- normalized views for the optimizers ----
+    def objective_scale(self) -> float:
+        ev = self.start
+        g = self.gradient(ev, 1.0, None, tag="objective") * self.variables.unit_scale(
+            self.variables.to_unit(ev.x)
+        )
+        scale = max(abs(ev.objective), float(np.max(np.abs(g))) if len(g) else 0.0)
+        return scale if scale > 0 and np.isfinite(scale) else 1.0
+
+
+def build_problem(model: RadiosityModel, design: DesignProblem, terms: Sequence[ObjectiveTerm] | None = None,
+                  gradient: str = "adjoint", use_influence: bool | None = None) -> BoundProblem:
+    """The BoundProblem of a design problem on a model (its objects checked against the model's scene).
+    ``terms`` replaces the problem's objective terms (the study driver's normalized weights)."""
+    check_scene(design, model.scene)
+    return BoundProblem(model, design.free, design.terms if terms is None else terms, design.goals,
+                        adaptation=design.optimizer.adaptation, gradient=gradient, use_influence=use_influence)

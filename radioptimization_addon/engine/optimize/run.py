@@ -1,0 +1,128 @@
+"""What every optimizer method shares (multistart.py runs them): the normalized view of a BoundProblem
+(z ∈ [0, 1]ⁿ, the objective over its scale, goal residuals over their scales), the iteration record and
+the user's callback, and the best design seen so far (ranked: first the designs whose goals are all
+satisfied, by objective; then the least violation)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import Cancelled
+from . import constrained, penalty
+from .evaluation import BoundProblem, Evaluation
+from .penalty import PAPER_CLAMP
+
+
+class Stop(Exception):
+    """The callback asked to stop (or raised Cancelled): the run returns the best design so far."""
+
+
+@dataclass
+class IterationInfo:
+    iteration: int  # counted over all starts
+    start: int
+    x: np.ndarray
+    objective: float
+    terms: dict[str, float]
+    worst_violation: float
+    elapsed: float
+    evaluation: Evaluation | None = None  # the design solved and measured (its solution, goal values)
+
+
+
+class Run:
+    """Bookkeeping shared by the methods: normalized functions, iteration callback, best so far."""
+
+    def __init__(self, problem: BoundProblem, method, max_iterations, callback, penalty_weight, t_start):
+        self.p = problem
+        self.method = method
+        self.max_iterations = max_iterations
+        self.callback = callback
+        self.penalty_weight = float(penalty_weight)
+        self.t_start = t_start
+        self.f_scale = problem.objective_scale()
+        self.iteration = 0
+        self.best_z = problem.variables.to_unit(problem.variables.initial)
+        self.best_rank = self.rank(problem.start)
+        self.goal_scales = np.array([g.scale for g in problem.goals])
+        self.signs = np.array([-1.0 if g.goal.op == ">=" else 1.0 for g in problem.goals])  # c = sign·h
+        self.equality = np.array([g.goal.op == "=" for g in problem.goals], dtype=bool)
+        self.areas = np.array([g.group_area for g in problem.goals])
+        self.clamp = PAPER_CLAMP if method == "paper" else 0.0  # the paper method keeps z in [ε, 1 − ε]
+
+    # ---- bookkeeping ----
+    @staticmethod
+    def rank(ev: Evaluation) -> tuple:
+        if ev.goals_met:
+            return (0, ev.objective)
+        return (1, ev.worst_violation)
+
+    def begin_start(self, index: int):
+        self.start_index = index
+        self.start_iterations = 0
+        self.history: list[float] = []
+        self._recorded_start = False
+
+    def x_of(self, z):
+        return self.p.variables.from_unit(np.clip(z, self.clamp, 1.0 - self.clamp))
+
+    def record(self, z):
+        """After an iteration (or at the start point): history, best, user callback."""
+        z = np.clip(np.asarray(z, dtype=np.float64), self.clamp, 1.0 - self.clamp)
+        ev = self.p.evaluate(self.x_of(z))
+        self.history.append(ev.objective)
+        r = self.rank(ev)
+        if r < self.best_rank:
+            self.best_rank, self.best_z = r, z.copy()
+        if not self._recorded_start:
+            self._recorded_start = True
+            return
+        self.iteration += 1
+        self.start_iterations += 1
+        if self.callback is not None:
+            info = IterationInfo(
+                self.iteration,
+                self.start_index,
+                ev.x.copy(),
+                ev.objective,
+                dict(ev.terms),
+                ev.worst_violation,
+                time.perf_counter() - self.t_start,
+                ev,
+            )
+            try:
+                answer = self.callback(info)
+            except Cancelled as exc:
+                raise Stop() from exc
+            if answer is True or answer == "stop":
+                raise Stop()
+
+    def scipy_callback(self, intermediate_result):
+        # scipy ≥ 1.16 passes an OptimizeResult to every method's callback; older SLSQP passes x itself
+        # (the extension may run on the older scipy that Blender 4.2's numpy allows).
+        self.record(getattr(intermediate_result, "x", intermediate_result))
+
+    def remaining(self) -> int:
+        return max(1, self.max_iterations - self.start_iterations)
+
+    # ---- normalized pieces ----
+    def residuals(self, ev: Evaluation) -> np.ndarray:
+        return (ev.goal_smooth - np.array([g.goal.value for g in self.p.goals])) / self.goal_scales
+
+    def grad_z(self, ev: Evaluation, objective_coef, goal_coefs, tag, element_coefs=None) -> np.ndarray:
+        v = self.p.variables
+        g = self.p.gradient(ev, objective_coef, goal_coefs, tag=tag, element_coefs=element_coefs)
+        return g * v.unit_scale(v.to_unit(ev.x))
+
+    # ---- methods ----
+    def solve(self, z0: np.ndarray):
+        """Run the method from z0: (z, converged, reason)."""
+        self.record(z0)
+        if self.method == "lbfgsb":
+            return penalty.lbfgsb(self, z0)
+        if self.method == "paper":
+            return penalty.paper(self, z0)
+        return constrained.constrained(self, z0)

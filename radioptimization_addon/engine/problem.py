@@ -1,0 +1,404 @@
+"""The design problem, described once: free variables, objective terms, design goals, optimizer options
+and settings, with the vocabulary, the unit table and every range, validated here and nowhere else.
+
+Words: an objective **term** is one summand of the objective (``power`` to minimize, ``clear`` to
+maximize, with a weight); a design **goal** is a condition on a quantity of some surfaces
+(``min illuminance of Desk >= 500 lx``), met or not. The spec file (design.md §3) keeps its own JSON
+keys: its ``"goals"`` list holds the objective *terms* and its ``"constraints"`` list the design
+*goals*. Messages name the JSON path (``goals[1].term``, ``constraints[0].value``), so the CLI's errors
+point into the spec file; the panel maps its own properties to the same objects (blender/problem_properties.py).
+
+Rules chosen where earlier copies disagreed (design.md's rule wherever it states one):
+
+- reflectance bounds lie in [0, 0.98] (design.md §2: no channel may exceed 0.98); the engine then
+  lowers the upper bound further where a coloured object's brightest channel would pass 0.98.
+- a direction's ``max`` (largest turn from the start, degrees) lies in (0, 90).
+- min < max for every bounded variable (equal bounds leave nothing to optimize).
+- a goal is *satisfied* when its achieved value is within 1% of the asked value
+  (``DesignGoal.satisfied``, design.md §3): the report, the panel and the optimizer's own test use it.
+- the optimizer methods accepted are exactly the ones that exist (``METHODS``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from .errors import InputError
+from .radiosity import Settings
+
+# ------------------------------------------------------------------------------------------ vocabulary
+
+VARIABLES = ("power", "reflectance", "direction", "exponent")
+TERMS = ("energy", "power", "brightness", "non_uniform", "peripheral", "clear", "pleasant", "private")
+SENSES = ("min", "max")
+QUANTITIES = ("radiosity", "illuminance", "luminance", "brightness")
+STATS = ("min", "max", "avg")
+OPS = (">=", "<=", "=")
+METHODS = ("lbfgsb", "slsqp", "trust-constr", "paper")
+
+# The one unit table (report v1 spells them in ASCII; ``display_unit`` gives the panel's spelling).
+UNITS = {"radiosity": "W/m^2", "illuminance": "lx", "luminance": "cd/m^2", "brightness": "bril", "power": "W"}
+# Units of the free variables' values as reported (an emissive mesh's power is its emission strength).
+VARIABLE_UNITS = {"power": "W", "reflectance": "", "direction": "deg", "exponent": ""}
+
+
+def display_unit(name: str) -> str:
+    """A unit as the panel shows it (W/m², cd/m²)."""
+    return UNITS[name].replace("^2", "²")
+
+
+# ------------------------------------------------------------------------------------- bounds, ranges
+
+REFLECTANCE_MAX = 0.98  # per channel (design.md §2)
+DIRECTION_MAX_DEG = 90.0  # exclusive: a direction turns less than 90° from its start
+DIRECTION_DEFAULT_DEG = 80.0
+EXPONENT_MIN = 1.0
+EXPONENT_DEFAULT_MAX = 200.0
+GOAL_TOLERANCE = 0.01  # a goal is met within 1% of its value (design.md §3)
+
+
+@dataclass(frozen=True)
+class Range:
+    """An integer or real setting's allowed values: lo ≤ v ≤ hi (lo < v when ``lo_open``)."""
+
+    kind: type  # int or float
+    lo: float
+    hi: float = math.inf
+    lo_open: bool = False
+    none_allowed: bool = False  # null means "automatic"
+
+    def describe(self) -> str:
+        left = "(" if self.lo_open else "["
+        right = "]" if math.isfinite(self.hi) else ")"
+        hi = f"{self.hi:g}" if math.isfinite(self.hi) else "∞"
+        return f"{left}{self.lo:g}, {hi}{right}"
+
+    def check(self, value, path: str):
+        if value is None and self.none_allowed:
+            return None
+        if self.kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                _fail(path, f"expected int, got {_short(value)}")
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                _fail(path, f"expected float, got {_short(value)}")
+            value = float(value)
+            if not math.isfinite(value):
+                _fail(path, f"expected a finite number, got {value!r}")
+        low_ok = value > self.lo if self.lo_open else value >= self.lo
+        if not low_ok or value > self.hi:
+            _fail(path, f"must lie in {self.describe()}, got {_short(value)}")
+        return value
+
+
+# Every engine setting (radiosity.Settings) and its range; the upper bounds keep a run within the machine.
+SETTING_RANGES = {
+    "max_element_size": Range(float, 0.0, lo_open=True),  # metres
+    "rays_per_side": Range(int, 1, 4096),
+    "direct_samples": Range(int, 1, 1024),
+    "area_samples": Range(int, 1, 4096),
+    "seed": Range(int, 0, 2**31 - 1),
+    "max_elements": Range(int, 100, 10_000_000),
+    "tolerance": Range(float, 0.0, 0.5, lo_open=True),
+    "max_iterations": Range(int, 1, 100_000),
+    "threads": Range(int, 1, 256, none_allowed=True),
+}
+OPTIMIZER_RANGES = {
+    "max_iterations": Range(int, 1, 100_000),
+    "multi_start": Range(int, 1, 100),
+}
+OPTIMIZER_FLAGS = ("adapt_brightness", "normalize_terms")
+OPTIMIZER_KEYS = ("method", *OPTIMIZER_RANGES, *OPTIMIZER_FLAGS)
+assert set(SETTING_RANGES) == {f.name for f in fields(Settings)}, "every setting needs a range"
+
+
+# --------------------------------------------------------------------------------------------- checks
+
+
+def _fail(path: str, msg: str):
+    raise InputError(f"{path}: {msg}" if path else msg)
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def one_of(value, options, path: str) -> str:
+    if not isinstance(value, str):
+        _fail(path, f"expected a string, one of {', '.join(options)}; got {_short(value)}")
+    if value not in options:
+        _fail(path, f"'{value}' is not one of {', '.join(options)}")
+    return value
+
+
+def finite_number(value, path: str, allow_none: bool = False) -> float | None:
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        _fail(path, f"expected a finite number, got {_short(value)}")
+    return float(value)
+
+
+def flag(value, path: str) -> bool:
+    if not isinstance(value, bool):
+        _fail(path, f"expected true or false, got {_short(value)}")
+    return value
+
+
+def object_name(value, path: str) -> str:
+    if not isinstance(value, str) or not value:
+        _fail(path, f"expected an object name, got {_short(value)}")
+    return value
+
+
+def bounds_ordered(lo: float | None, hi: float | None) -> bool:
+    """The one rule for a variable's bounds: min < max when both are given."""
+    return lo is None or hi is None or lo < hi
+
+
+# ---------------------------------------------------------------------------------------- the problem
+
+
+@dataclass(frozen=True)
+class FreeVariable:
+    """A variable the optimizer may change: ``power``, ``reflectance``, ``direction`` or ``exponent`` of
+    one object. Omitted bounds take the engine's defaults (variables.py); a direction's ``max`` is its
+    largest turn from the start in degrees and it has no ``min``."""
+
+    object: str
+    variable: str
+    min: float | None = None
+    max: float | None = None
+
+    @classmethod
+    def checked(cls, object=None, variable=None, min=None, max=None, path: str = "free[0]") -> FreeVariable:
+        name = object_name(object, f"{path}.object")
+        var = one_of(variable, VARIABLES, f"{path}.variable")
+        lo = finite_number(min, f"{path}.min", allow_none=True)
+        hi = finite_number(max, f"{path}.max", allow_none=True)
+        if var == "direction":
+            if lo is not None:
+                _fail(f"{path}.min", "a direction has no min (max is the largest turn from the start, in degrees)")
+            if hi is not None and not 0 < hi < DIRECTION_MAX_DEG:
+                _fail(f"{path}.max", "the largest angle from the starting direction must lie between 0 and "
+                      f"{DIRECTION_MAX_DEG:g} degrees, got {hi}")
+        if var == "power" and lo is not None and lo < 0:
+            _fail(f"{path}.min", f"a power cannot be negative, got {lo}")
+        if var == "reflectance":
+            for key, b in (("min", lo), ("max", hi)):
+                if b is not None and not 0 <= b <= REFLECTANCE_MAX:
+                    _fail(f"{path}.{key}", f"a reflectance must lie in [0, {REFLECTANCE_MAX}] "
+                          f"({REFLECTANCE_MAX} per channel at most), got {b}")
+        if var == "exponent":
+            for key, b in (("min", lo), ("max", hi)):
+                if b is not None and b < EXPONENT_MIN:
+                    _fail(f"{path}.{key}", f"a spot exponent must be at least {EXPONENT_MIN:g}, got {b}")
+        if not bounds_ordered(lo, hi):
+            _fail(path, f"impossible bounds: min ({lo}) must be less than max ({hi})")
+        return cls(name, var, lo, hi)
+
+    @property
+    def unit(self) -> str:
+        return VARIABLE_UNITS[self.variable]
+
+
+@dataclass(frozen=True)
+class ObjectiveTerm:
+    """One summand of the objective: weight · (+1 for ``min``, −1 for ``max``) · term (minimized)."""
+
+    term: str
+    sense: str = "min"
+    weight: float = 1.0
+
+    @classmethod
+    def checked(cls, term=None, sense="min", weight=1.0, path: str = "goals[0]") -> ObjectiveTerm:
+        term = one_of(term, TERMS, f"{path}.term")
+        sense = one_of(sense, SENSES, f"{path}.sense")
+        weight = finite_number(weight, f"{path}.weight")
+        if weight < 0:
+            _fail(f"{path}.weight", f"must be non-negative (use sense to maximize), got {weight}")
+        return cls(term, sense, weight)
+
+    @property
+    def signed_weight(self) -> float:
+        return self.weight if self.sense == "min" else -self.weight
+
+
+@dataclass(frozen=True)
+class DesignGoal:
+    """``stat(quantity over the objects' surfaces) op value``, e.g. min illuminance of Desk >= 500 lx."""
+
+    objects: tuple[str, ...]
+    quantity: str
+    stat: str
+    op: str
+    value: float
+
+    @classmethod
+    def checked(cls, objects=None, quantity=None, stat="avg", op=None, value=None,
+                path: str = "constraints[0]") -> DesignGoal:
+        if isinstance(objects, str):
+            objects = [objects]
+        if not isinstance(objects, (list, tuple)) or not objects or not all(
+                isinstance(o, str) and o for o in objects):
+            _fail(f"{path}.objects", f"expected a non-empty list of object names, got {_short(objects)}")
+        quantity = one_of(quantity, QUANTITIES, f"{path}.quantity")
+        stat = one_of(stat, STATS, f"{path}.stat")
+        op = one_of(op, OPS, f"{path}.op")
+        if value is None:
+            _fail(path, "missing 'value'")
+        value = finite_number(value, f"{path}.value")
+        if value < 0:
+            _fail(f"{path}.value", f"{quantity} cannot be negative ({UNITS[quantity]}), got {value}")
+        return cls(tuple(objects), quantity, stat, op, value)
+
+    @property
+    def unit(self) -> str:
+        return UNITS[self.quantity]
+
+    def describe(self) -> str:
+        return f"{' + '.join(self.objects)} {self.quantity} {self.stat} {self.op} {self.value:g} {self.unit}"
+
+    def slack(self) -> float:
+        return GOAL_TOLERANCE * max(abs(self.value), 1e-12)
+
+    def satisfied(self, achieved: float) -> bool:
+        """The one rule (design.md §3): met within 1% of the asked value (300 lx asked, 297 lx is met)."""
+        slack = self.slack()
+        if self.op == ">=":
+            return bool(achieved >= self.value - slack)
+        if self.op == "<=":
+            return bool(achieved <= self.value + slack)
+        return bool(abs(achieved - self.value) <= slack)
+
+    def shortfall(self, achieved: float) -> float:
+        """How far ``achieved`` is on the wrong side of the value (0 when it is not), in the goal's unit."""
+        gap = achieved - self.value
+        return max(0.0, -gap) if self.op == ">=" else max(0.0, gap) if self.op == "<=" else abs(gap)
+
+
+@dataclass(frozen=True)
+class OptimizerOptions:
+    method: str = "lbfgsb"
+    max_iterations: int = 200
+    multi_start: int = 1
+    adapt_brightness: bool = True  # differentiate the adaptation level (perception.py)
+    normalize_terms: bool = True  # divide each term's weight by its baseline magnitude
+
+    @classmethod
+    def checked(cls, values: dict, path: str = "optimizer") -> OptimizerOptions:
+        out = {}
+        for key, value in values.items():
+            where = f"{path}.{key}"
+            if key == "method":
+                out[key] = one_of(value, METHODS, where)
+            elif key in OPTIMIZER_RANGES:
+                out[key] = OPTIMIZER_RANGES[key].check(value, where)
+            elif key in OPTIMIZER_FLAGS:
+                out[key] = flag(value, where)
+            else:
+                _fail(where, f"unknown key (allowed: {', '.join(OPTIMIZER_KEYS)})")
+        return cls(**out)
+
+    @property
+    def adaptation(self) -> str:
+        return "differentiated" if self.adapt_brightness else "fixed"
+
+
+def checked_settings(values: dict, path: str = "settings") -> dict:
+    """Range-check engine settings given by name (a subset of radiosity.Settings' fields)."""
+    out = {}
+    for key, value in values.items():
+        if key not in SETTING_RANGES:
+            _fail(f"{path}.{key}", f"unknown setting (known: {', '.join(SETTING_RANGES)})")
+        out[key] = SETTING_RANGES[key].check(value, f"{path}.{key}")
+    return out
+
+
+def settings_of(values: dict, path: str = "settings") -> Settings:
+    """radiosity.Settings with the given (checked) values over the defaults."""
+    return Settings(**checked_settings(values, path))
+
+
+@dataclass(frozen=True)
+class DesignProblem:
+    """The whole design problem, validated. ``settings`` and ``optimizer_given`` hold only what was given
+    (so that a spec merges over the .blend's values key by key); ``engine_settings`` fills the defaults."""
+
+    free: tuple[FreeVariable, ...] = ()
+    terms: tuple[ObjectiveTerm, ...] = ()
+    goals: tuple[DesignGoal, ...] = ()
+    settings: dict = field(default_factory=dict)
+    optimizer: OptimizerOptions = OptimizerOptions()
+    optimizer_given: frozenset = frozenset()
+    sections_given: frozenset = frozenset({"free", "goals", "constraints"})  # JSON sections present
+
+    def __post_init__(self):
+        seen = set()
+        for i, f in enumerate(self.free):
+            if (f.object, f.variable) in seen:
+                _fail(f"free[{i}]", f"'{f.variable}' of '{f.object}' is listed twice")
+            seen.add((f.object, f.variable))
+
+    def engine_settings(self) -> Settings:
+        return settings_of(self.settings)
+
+    @property
+    def seed(self) -> int:
+        return self.engine_settings().seed
+
+    def with_settings(self, **values) -> DesignProblem:
+        return replace(self, settings={**self.settings, **checked_settings(values)})
+
+    def merged_over(self, base: DesignProblem) -> DesignProblem:
+        """This problem's parts replace ``base``'s where given: settings and optimizer options key by key,
+        free variables by (object, variable), terms and goals as whole lists."""
+        free = {(f.object, f.variable): f for f in base.free}
+        for f in self.free:
+            free[(f.object, f.variable)] = f
+        options = {k: getattr(self.optimizer if k in self.optimizer_given else base.optimizer, k)
+                   for k in (f.name for f in fields(OptimizerOptions))}
+        return DesignProblem(
+            free=tuple(free.values()),
+            terms=self.terms if "goals" in self.sections_given else base.terms,
+            goals=self.goals if "constraints" in self.sections_given else base.goals,
+            settings={**base.settings, **self.settings},
+            optimizer=OptimizerOptions(**options),
+            optimizer_given=base.optimizer_given | self.optimizer_given,
+        )
+
+
+# ------------------------------------------------------------------------------------ against a scene
+
+
+def check_scene(problem: DesignProblem, scene) -> None:
+    """Every named object exists and each free variable fits its object (an engine Scene)."""
+    meshes = {m.name: m for m in scene.meshes}
+    spots = {s.name for s in scene.spot_lights}
+    lights = {lamp.name for lamp in scene.lights}
+    known = sorted(set(meshes) | lights)
+    for i, f in enumerate(problem.free):
+        p = f"free[{i}]"
+        if f.object not in meshes and f.object not in lights:
+            _fail(f"{p}.object", f"no object named '{f.object}' in the scene" + _suggest(f.object, known))
+        if f.variable == "power" and f.object in meshes and not meshes[f.object].is_emissive:
+            _fail(p, f"'{f.object}' is a mesh without emission; power fits lights and emissive meshes")
+        if f.variable == "reflectance" and f.object not in meshes:
+            _fail(p, f"'{f.object}' is a light; reflectance fits mesh objects")
+        if f.variable in ("direction", "exponent") and f.object not in spots:
+            _fail(p, f"'{f.object}' is not a spot light; {f.variable} fits spot lights only")
+    for i, g in enumerate(problem.goals):
+        for j, name in enumerate(g.objects):
+            if name in lights:
+                _fail(f"constraints[{i}].objects[{j}]", f"'{name}' is a light; goals apply to mesh surfaces")
+            if name not in meshes:
+                _fail(f"constraints[{i}].objects[{j}]", f"no mesh object named '{name}'" + _suggest(name, known))
+
+
+def _suggest(name: str, known: list[str]) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name, known, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
