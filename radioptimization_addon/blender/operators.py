@@ -57,8 +57,8 @@ def _baseline_target(job, want_preview: bool):
 
             influence = InfluenceFactors(model)
         return {"model": model, "solution": solution, "corner": corner, "stats": object_stats,
-                "achieved": baseline.goals,
-                "influence": influence, "reused": reused, "seconds": time.perf_counter() - t0}
+                "achieved": baseline.goals, "influence": influence, "reused": reused,
+                "seconds": time.perf_counter() - t0}
 
     return target
 
@@ -104,7 +104,7 @@ def _finish_baseline(op, context, job, out) -> None:
     props = bscene.radiopt
     model, solution = out["model"], out["solution"]
     notes = color_attributes.write_radiosity(model, solution, result_meshes=props.show_results_collection,
-                                   corner=out["corner"])
+                                             corner=out["corner"])
     stats.store_stats(bscene, out["stats"])
     if out["achieved"]:
         stats.store_goal_results(bscene, job.goal_rows, out["achieved"])

@@ -64,7 +64,6 @@ class Evaluation:
     goals_met: bool  # every goal satisfied (DesignGoal.satisfied: within 1% of its value)
 
 
-
 class _InfluenceSolution:
     """The Solution of a power-only evaluation, combined from the influence factors when first read (an
     optimizer's evaluations use the elements' fields only)."""
@@ -79,7 +78,6 @@ class _InfluenceSolution:
         if self._solution is None:
             self._solution = self._influence.solution(self._strengths)
         return getattr(self._solution, name)
-
 
 
 class BoundProblem:

@@ -63,7 +63,6 @@ class OptimizationResult:
     warnings: list[str] = field(default_factory=list)
 
 
-
 @dataclass
 class _Outcome:
     rank: tuple
@@ -72,7 +71,6 @@ class _Outcome:
     reason: str
     history: list[float]
     iterations: int
-
 
 
 def optimize(

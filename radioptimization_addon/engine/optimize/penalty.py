@@ -54,7 +54,6 @@ def _projected_gradient(z, g) -> float:
     return float(np.max(np.abs(pg))) if len(pg) else 0.0
 
 
-
 def lbfgsb(run, z0):
     """Augmented Lagrangian (PHR) rounds of L-BFGS-B. Goals of the form ``min >= K`` / ``max <= K``
     are imposed element by element (c_i = (K − q_i)/σ ≤ 0 with a multiplier each, area-weighted),

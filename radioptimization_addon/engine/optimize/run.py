@@ -32,7 +32,6 @@ class IterationInfo:
     evaluation: Evaluation | None = None  # the design solved and measured (its solution, goal values)
 
 
-
 class Run:
     """Bookkeeping shared by the methods: normalized functions, iteration callback, best so far."""
 
