@@ -60,7 +60,6 @@ from .solver import SolveInfo
 
 POWER_DEFAULT_FACTOR = 10.0  # default power upper bound = 10 × initial strength
 POWER_DEFAULT_MAX_IF_ZERO = 1000.0
-SPOT_KINDS = ("spot", "spot_blender")
 
 
 @dataclass
@@ -148,7 +147,7 @@ class VariableSet:
         self.warnings: list[str] = []
         el = model.elements
         self.source_index = {src.name: k for k, src in enumerate(model.sources)}
-        mesh_ids = {name: i for i, name in enumerate(el.object_names)}
+        self._mesh_ids = mesh_ids = {name: i for i, name in enumerate(el.object_names)}
         specs = []
         for i, f in enumerate(free):
             where = f"{path}[{i}]"
@@ -198,93 +197,10 @@ class VariableSet:
                 float(src.exponent),
             )
 
+        add = {"power": self._free_power, "reflectance": self._free_reflectance,
+               "direction": self._free_direction, "exponent": self._free_exponent}
         for where, name, kind, lo, hi in specs:
-            start = len(self._start)
-            if kind == "power":
-                k = self.source_index[name]
-                s0 = float(self.base_strengths[k])
-                lo = 0.0 if lo is None else float(lo)
-                hi = (
-                    (POWER_DEFAULT_FACTOR * s0 if s0 > 0 else POWER_DEFAULT_MAX_IF_ZERO)
-                    if hi is None
-                    else float(hi)
-                )
-                self._check_bounds(where, lo, hi)
-                self._add(f"{name}", "power", lo, hi, s0, False)
-                self._power.append((start, k))
-                var = Variable(name, kind, slice(start, start + 1), source=k, before=s0, lower=lo, upper=hi)
-            elif kind == "reflectance":
-                oid = mesh_ids[name]
-                idx = np.nonzero(el.object_id == oid)[0]
-                if not len(idx):
-                    raise InputError(f"{where}: object '{name}' has no surface (no faces with area)")
-                base = el.reflectance[idx].astype(np.float64)
-                area = el.area[idx]
-                y0 = float(area @ luminance(base) / area.sum())
-                if y0 <= 1e-9:
-                    base = np.ones_like(base)
-                    y0 = 1.0
-                    self.warnings.append(f"'{name}' is black; its free reflectance is grey")
-                limit = REFLECTANCE_MAX * y0 / float(base.max())
-                lo = 0.0 if lo is None else float(lo)
-                if hi is None or hi > limit:
-                    if hi is not None:
-                        self.warnings.append(
-                            f"{where}.max: limited to {limit:.4f} so that no colour channel of "
-                            f"'{name}' exceeds {REFLECTANCE_MAX}"
-                        )
-                    hi = limit
-                if lo >= hi:
-                    raise InputError(
-                        f"{where}.min: {lo} must be below the upper bound {hi:.4f} ({REFLECTANCE_MAX} per "
-                        f"channel limits the luminance of '{name}' to {limit:.4f})"
-                    )
-                self._add(name, "reflectance", lo, hi, y0, False)
-                pos = np.full(el.count, -1, dtype=np.int64)
-                pos[idx] = np.arange(len(idx))
-                in_obj = pos[model.side_element] >= 0
-                sides = np.nonzero(in_obj)[0]
-                self._reflectance.append(
-                    _FreeReflectance(start, oid, idx, base, y0, sides, base[pos[model.side_element[sides]]])
-                )
-                var = Variable(
-                    name, kind, slice(start, start + 1), object_id=oid, before=y0, lower=lo, upper=hi
-                )
-            elif kind == "direction":
-                k = self.source_index[name]
-                angle = DIRECTION_DEFAULT_DEG if hi is None else float(hi)
-                spot = self.spots[k]
-                spot.tan_max = float(np.tan(np.radians(angle)))
-                spot.direction_index = start
-                self._add(name, "direction.u", -1.0, 1.0, 0.0, False)
-                self._add(name, "direction.v", -1.0, 1.0, 0.0, False)
-                var = Variable(
-                    name,
-                    kind,
-                    slice(start, start + 2),
-                    source=k,
-                    before=spot.start_direction.tolist(),
-                    lower=None,
-                    upper=angle,
-                )
-            else:  # exponent
-                k = self.source_index[name]
-                lo = EXPONENT_MIN if lo is None else float(lo)
-                hi = EXPONENT_DEFAULT_MAX if hi is None else float(hi)
-                self._check_bounds(where, lo, hi)
-                spot = self.spots[k]
-                spot.exponent_index = start
-                self._add(name, "exponent", lo, hi, spot.start_exponent, True)
-                var = Variable(
-                    name,
-                    kind,
-                    slice(start, start + 1),
-                    source=k,
-                    before=spot.start_exponent,
-                    lower=lo,
-                    upper=hi,
-                )
-            self.variables.append(var)
+            self.variables.append(add[kind](where, name, lo, hi, len(self._start)))
 
         self.lower = np.array(self._lower, dtype=np.float64)
         self.upper = np.array(self._upper, dtype=np.float64)
@@ -293,6 +209,99 @@ class VariableSet:
         self.names: list[tuple[str, str]] = self._names
 
     # ---- construction helpers ----
+    def _free_power(self, where, name, lo, hi, start) -> Variable:
+        """A source strength; default bounds [0, 10 × initial]."""
+        k = self.source_index[name]
+        s0 = float(self.base_strengths[k])
+        lo = 0.0 if lo is None else float(lo)
+        hi = (
+            (POWER_DEFAULT_FACTOR * s0 if s0 > 0 else POWER_DEFAULT_MAX_IF_ZERO)
+            if hi is None
+            else float(hi)
+        )
+        self._check_bounds(where, lo, hi)
+        self._add(f"{name}", "power", lo, hi, s0, False)
+        self._power.append((start, k))
+        return Variable(name, "power", slice(start, start + 1), source=k, before=s0, lower=lo, upper=hi)
+
+    def _free_reflectance(self, where, name, lo, hi, start) -> Variable:
+        """An object's luminance-weighted reflectance, its hue kept; no channel above 0.98."""
+        model, el = self.model, self.model.elements
+        oid = self._mesh_ids[name]
+        idx = np.nonzero(el.object_id == oid)[0]
+        if not len(idx):
+            raise InputError(f"{where}: object '{name}' has no surface (no faces with area)")
+        base = el.reflectance[idx].astype(np.float64)
+        area = el.area[idx]
+        y0 = float(area @ luminance(base) / area.sum())
+        if y0 <= 1e-9:
+            base = np.ones_like(base)
+            y0 = 1.0
+            self.warnings.append(f"'{name}' is black; its free reflectance is grey")
+        limit = REFLECTANCE_MAX * y0 / float(base.max())
+        lo = 0.0 if lo is None else float(lo)
+        if hi is None or hi > limit:
+            if hi is not None:
+                self.warnings.append(
+                    f"{where}.max: limited to {limit:.4f} so that no colour channel of "
+                    f"'{name}' exceeds {REFLECTANCE_MAX}"
+                )
+            hi = limit
+        if lo >= hi:
+            raise InputError(
+                f"{where}.min: {lo} must be below the upper bound {hi:.4f} ({REFLECTANCE_MAX} per "
+                f"channel limits the luminance of '{name}' to {limit:.4f})"
+            )
+        self._add(name, "reflectance", lo, hi, y0, False)
+        pos = np.full(el.count, -1, dtype=np.int64)
+        pos[idx] = np.arange(len(idx))
+        in_obj = pos[model.side_element] >= 0
+        sides = np.nonzero(in_obj)[0]
+        self._reflectance.append(
+            _FreeReflectance(start, oid, idx, base, y0, sides, base[pos[model.side_element[sides]]])
+        )
+        return Variable(
+            name, "reflectance", slice(start, start + 1), object_id=oid, before=y0, lower=lo, upper=hi
+        )
+
+    def _free_direction(self, where, name, lo, hi, start) -> Variable:
+        """A cos^n spot's axis: two scalars (u, v) within the largest angle ``hi`` (degrees)."""
+        k = self.source_index[name]
+        angle = DIRECTION_DEFAULT_DEG if hi is None else float(hi)
+        spot = self.spots[k]
+        spot.tan_max = float(np.tan(np.radians(angle)))
+        spot.direction_index = start
+        self._add(name, "direction.u", -1.0, 1.0, 0.0, False)
+        self._add(name, "direction.v", -1.0, 1.0, 0.0, False)
+        return Variable(
+            name,
+            "direction",
+            slice(start, start + 2),
+            source=k,
+            before=spot.start_direction.tolist(),
+            lower=None,
+            upper=angle,
+        )
+
+    def _free_exponent(self, where, name, lo, hi, start) -> Variable:
+        """A cos^n spot's exponent, on a log scale; default bounds [1, 200]."""
+        k = self.source_index[name]
+        lo = EXPONENT_MIN if lo is None else float(lo)
+        hi = EXPONENT_DEFAULT_MAX if hi is None else float(hi)
+        self._check_bounds(where, lo, hi)
+        spot = self.spots[k]
+        spot.exponent_index = start
+        self._add(name, "exponent", lo, hi, spot.start_exponent, True)
+        return Variable(
+            name,
+            "exponent",
+            slice(start, start + 1),
+            source=k,
+            before=spot.start_exponent,
+            lower=lo,
+            upper=hi,
+        )
+
     @staticmethod
     def _check_bounds(where, lo, hi):
         if not lo < hi:
