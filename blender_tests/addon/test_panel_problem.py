@@ -55,6 +55,12 @@ def test_hard_limits_are_the_problems(addon):
     for name in ("exponent_min", "exponent_max"):
         assert rna(p, name).hard_min == model.EXPONENT_MIN
     assert rna(p, "power_min").hard_min == 0.0
+    with pytest.raises(InputError):  # what the panel cannot hold, the problem refuses too
+        model.DesignGoal.checked(["Desk"], "illuminance", "min", ">=", -1e-9)
+    with pytest.raises(InputError):
+        model.ObjectiveTerm.checked("power", "min", -1e-9)
+    assert rna(addon.radiopt.goals.add(), "value").hard_min == 0.0
+    assert all(rna(addon.radiopt.objective, f"{t}_weight").hard_min == 0.0 for t in model.TERMS)
     props = addon.radiopt
     for name, rng in (("rays_per_side", model.SETTING_RANGES["rays_per_side"]), ("seed", model.SETTING_RANGES["seed"]),
                       ("max_iterations", model.OPTIMIZER_RANGES["max_iterations"]),
