@@ -207,11 +207,11 @@ SCENE_CASES = [
          {"s.json": settings(max_element_size=0.002)}),
     Case("more memory than the machine has", ["in.blend", "--solve-only", "--spec", "s.json"],
          "more than the memory available",
-         {"s.json": settings(max_element_size=0.0002, max_elements=10**12)}),
+         {"s.json": settings(max_element_size=0.002, rays_per_side=4096, max_elements=10**7)}),  # ~670 GB
 ]
 
-# Range checks of settings: validated by the problem model of issue 10 (not here); the cases are kept
-# so they turn green when it lands. --solve-only and a short timeout keep a run that does not stop cheap.
+# Range checks of settings (engine/problem.py's SETTING_RANGES): refused when the spec is read, also with
+# --solve-only; a short timeout keeps a run that would not stop from holding up the suite.
 SETTINGS_CASES = [
     Case("negative seed", ["in.blend", "--solve-only", "--spec", "s.json"], "settings.seed",
          {"s.json": settings(seed=-1)}),
@@ -262,19 +262,16 @@ def check_case(case: Case, folder: Path, variants, timeout=TIMEOUT):
     assert listing(folder) == before_files  # no output, no temporary file, no .blend1
 
 
-@pytest.mark.parametrize("case", PATH_CASES + JSON_CASES + SCENE_CASES, ids=lambda c: c.id)
+CASES = PATH_CASES + JSON_CASES + SCENE_CASES + SETTINGS_CASES
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
 def test_hostile_input_exits_with_one_line_and_leaves_everything_as_it_was(case, tmp_path, variants):
-    check_case(case, tmp_path, variants)
-
-
-@pytest.mark.xfail(strict=True, reason="validated by the problem model of issue 10")
-@pytest.mark.parametrize("case", SETTINGS_CASES, ids=lambda c: c.id)
-def test_out_of_range_setting_exits_2_naming_it(case, tmp_path, variants):
-    check_case(case, tmp_path, variants, timeout=15)  # a correct refusal takes ~3 s
+    check_case(case, tmp_path, variants, timeout=30 if case in SETTINGS_CASES else TIMEOUT)
 
 
 def test_enough_cases():
-    assert len(PATH_CASES + JSON_CASES + SCENE_CASES) >= 40
+    assert len(CASES) >= 40 and len({c.id for c in CASES}) == len(CASES)
 
 
 # ------------------------------------------------------------------------------------- what is written

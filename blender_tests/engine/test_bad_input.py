@@ -7,6 +7,7 @@ import pytest
 
 from radioptimization_addon.engine import radiosity, shapes
 from radioptimization_addon.engine.errors import InputError, LimitError, one_line
+from radioptimization_addon.engine.problem import settings_of
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import MeshObject, PointLight, Scene
 
@@ -109,8 +110,8 @@ def test_one_line_escapes_what_could_split_or_colour_a_message():
 
 def test_bad_settings_are_named():
     with pytest.raises(InputError, match="settings.max_element_size"):
-        Settings.from_dict({"max_element_size": -1})
+        settings_of({"max_element_size": -1})
     with pytest.raises(InputError, match="settings.rays"):
-        Settings.from_dict({"rays": 3})
+        settings_of({"rays": 3})
     with pytest.raises(InputError, match="settings.seed: expected int"):
-        Settings.from_dict({"seed": "zero"})
+        settings_of({"seed": "zero"})

@@ -34,10 +34,13 @@ from ..engine import spec as spec_module
 from ..engine.errors import InputError, one_line
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
-from ..engine.study import constraint_table, object_table, run_study, variable_table
+from ..engine.problem import DesignProblem, check_scene
+from ..engine.study import object_table, run_study
+from . import apply as apply_module
+from . import color_attributes, output_files
 from . import job as job_module
-from . import output_files, writeback
 from .extract import extract_scene
+from .problem_properties import problem_from_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 PAUSE_ENV, RESUME_ENV = "RADIOPTIMIZE_TEST_PAUSE", "RADIOPTIMIZE_TEST_RESUME"
@@ -149,16 +152,15 @@ def ensure_registered() -> None:
         register()
 
 
-def _spec_for(bscene, engine_scene, spec_path: str | None, override: spec_module.Spec | None) -> spec_module.Spec:
-    data, _ = job_module.spec_dict(bscene, engine_scene)
+def _problem_for(bscene, engine_scene, spec_path: str | None, override: DesignProblem | None) -> DesignProblem:
     try:
-        base = spec_module.parse_spec(data)
+        base, _ = problem_from_scene(bscene, engine_scene)
     except InputError as exc:
         raise InputError(f"the .blend's Radioptimization settings: {exc}") from None
     if override is None:
         return base
     try:  # paths in messages refer to the spec file's own lists
-        spec_module.validate_against_scene(override, engine_scene)
+        check_scene(override, engine_scene)
     except InputError as exc:
         raise InputError(f"{Path(spec_path).name}: {exc}") from None
     return override.merged_over(base)
@@ -182,39 +184,39 @@ def run(argv: list[str]) -> int:
     _Interruption.seen = False
     old_handlers = ({sig: signal.signal(sig, _raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
                     if _main_thread() else {})
-    plan = None
+    outputs = None
     try:
         input_path = _input_path(args)
         if args.spec is not None and not Path(args.spec).is_file():
             what = "is not a regular file" if os.path.exists(args.spec) else "no such file"
             raise InputError(f"--spec {output_files.quoted_path(args.spec)}: {what}")
-        plan = output_files.plan_outputs(
+        outputs = output_files.plan_outputs(
             input_path=input_path, spec_path=args.spec, out=args.out, report=args.report, images=args.images,
             picture_names=picture_names(args.solve_only), overwrite_input=args.overwrite_input)
-        return _run(args, progress, input_path, plan)
+        return _run(args, progress, input_path, outputs)
     except InputError as exc:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (KeyboardInterrupt, Interrupted):
-        print(f"radioptimize: interrupted; {_outcome(plan)}", file=sys.stderr)
+        print(f"radioptimize: interrupted; {_outcome(outputs)}", file=sys.stderr)
         return EXIT_INTERNAL
     except Exception:  # noqa: BLE001 - the contract: internal errors exit 1 with the traceback
         traceback.print_exc()
-        print(f"radioptimize: internal error (traceback above); {_outcome(plan)}", file=sys.stderr)
+        print(f"radioptimize: internal error (traceback above); {_outcome(outputs)}", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
-        if plan is not None:
-            plan.discard()
+        if outputs is not None:
+            outputs.discard()
         for sig, handler in old_handlers.items():
             # After an interruption the process is ending: more signals must not interrupt its exit
             # (Blender's own atexit clean-up would print a KeyboardInterrupt traceback).
             signal.signal(sig, signal.SIG_IGN if _Interruption.seen else handler)
 
 
-def _outcome(plan) -> str:
+def _outcome(outputs) -> str:
     """What an interrupted or failed run leaves: all of its outputs, or none."""
-    if plan is not None and plan.committed:
-        return f"all {len(plan.files)} outputs had been written completely" if plan.files else "nothing to write"
+    if outputs is not None and outputs.committed:
+        return f"all {len(outputs.files)} outputs had been written completely" if outputs.files else "nothing to write"
     return "no output was written"
 
 
@@ -237,7 +239,7 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
-def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPlan) -> int:
+def _run(args, progress: Progress, input_path: Path, outputs: output_files.OutputPlan) -> int:
     t_start = time.perf_counter()
     override = spec_module.load_spec(args.spec) if args.spec is not None else None  # bad JSON: before opening
     if args.input:
@@ -253,10 +255,10 @@ def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPl
         progress.line(f"warning: {w}")
     if not engine_scene.meshes:
         raise InputError(f"{output_files.quoted_path(input_path.name)}: the scene has no renderable mesh objects")
-    spec = _spec_for(bscene, engine_scene, args.spec, override)
+    problem = _problem_for(bscene, engine_scene, args.spec, override)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
 
-    study = run_study(engine_scene, spec, progress=progress.stage, on_iteration=progress.iteration,
+    study = run_study(engine_scene, problem, progress=progress.stage, on_iteration=progress.iteration,
                       solve_only=args.solve_only)
     model = study.model
     progress.line(f"{model.elements.count:,} elements, {model.rays_cast:,} rays; baseline objective "
@@ -271,26 +273,25 @@ def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPl
     # Results into the scene: the design (as the panel's Apply does), then the Radiosity colours.
     notes = []
     if study.result is not None:
-        from .operators import apply_result, store_result
-
         before = {src.name: float(s) for src, s in zip(model.sources, model.strengths(), strict=True)}
-        store_result(bscene, study.result, before, before_raw)
-        apply_notes, _ = apply_result(bscene)
+        plan = apply_module.plan_for(study.result, before, before_raw)
+        apply_module.store_design(bscene, study.result.variables, plan)
+        apply_notes, _ = apply_module.apply_plan(bscene, plan)
         notes += apply_notes
-    notes += writeback.write_radiosity(model, study.final_solution, result_meshes=False)
+    notes += color_attributes.write_radiosity(model, study.final_solution, result_meshes=False)
     for n in notes:
         progress.line(f"note: {n}")
 
     # Every output goes to its temporary name first; all are renamed into place together at the end.
     if out_path is not None:
         # A temporary name that does not exist yet: Blender's "save versions" has nothing to back up.
-        bpy.ops.wm.save_as_mainfile(filepath=str(plan.temp_for(out_path)), copy=True, compress=True)
+        bpy.ops.wm.save_as_mainfile(filepath=str(outputs.temp_for(out_path)), copy=True, compress=True)
         test_pause("writing")
 
-    perception = Perception(model, "differentiated" if spec.optimizer.get("adapt_brightness", True) else "fixed")
+    perception = Perception(model, problem.optimizer.adaptation)
     pictures = {}
     if args.images:
-        pictures = _pictures(bscene, study, Path(os.path.abspath(args.images)), plan)
+        pictures = _pictures(bscene, study, Path(os.path.abspath(args.images)), outputs)
         test_pause("writing")
     report_path = None
     if args.report:
@@ -309,19 +310,18 @@ def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPl
             input_name=input_path.name, blender_version=bpy.app.version_string, elements=model.elements.count,
             seconds=seconds, baseline=study.baseline.as_dict(), result=res,
             objects=object_table(model, study.final_solution, perception),
-            variables=variable_table(study),
-            constraints=constraint_table(spec, study.final.goal_values),
+            variables=report_module.variable_rows(study.variables),
+            constraints=report_module.goal_rows(study.final.goals),
             warnings=list(warnings) + study.warnings,
-            extra={"baseline_constraints": constraint_table(spec, study.baseline.goal_values),
-                   "seed": spec.engine_settings().seed},
+            extra={"baseline_constraints": report_module.goal_rows(study.baseline.goals), "seed": problem.seed},
         )
-        plan.temp_for(report_path).write_text(report_module.dumps(rep), encoding="utf-8")
+        outputs.temp_for(report_path).write_text(report_module.dumps(rep), encoding="utf-8")
         html_path = report_path.with_suffix(".html")
         rel = {k: os.path.relpath(v, html_path.parent) for k, v in pictures.items()}
-        plan.temp_for(html_path).write_text(report_module.report_html(rep, rel), encoding="utf-8")
+        outputs.temp_for(html_path).write_text(report_module.report_html(rep, rel), encoding="utf-8")
         test_pause("writing")
 
-    written = plan.commit()
+    written = outputs.commit()
     if out_path is not None:
         progress.line(f"wrote {out_path}")
     if pictures:
@@ -333,7 +333,7 @@ def _run(args, progress: Progress, input_path: Path, plan: output_files.OutputPl
     return EXIT_OK
 
 
-def _pictures(bscene, study, out_dir: Path, plan: output_files.OutputPlan) -> dict[str, Path]:
+def _pictures(bscene, study, out_dir: Path, outputs: output_files.OutputPlan) -> dict[str, Path]:
     """The pictures of ``picture_names``, rendered to their temporary names; returns the final paths."""
     from . import pictures as pics
 
@@ -349,9 +349,9 @@ def _pictures(bscene, study, out_dir: Path, plan: output_files.OutputPlan) -> di
         states.append(("after", study.final_solution))
     for label, solution in states:
         for name in pics.render_state_pictures(bscene, model, solution, label, exposure, lux_range,
-                                               lambda name: plan.temp_for(out_dir / name)):
+                                               lambda name: outputs.temp_for(out_dir / name)):
             out[name.removesuffix(".png")] = out_dir / name
     if study.result is not None:
-        pics.convergence_chart(study.result.history, plan.temp_for(out_dir / "convergence.png"))
+        pics.convergence_chart(study.result.history, outputs.temp_for(out_dir / "convergence.png"))
         out["convergence"] = out_dir / "convergence.png"
     return out
