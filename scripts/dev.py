@@ -1,14 +1,26 @@
 """Developer entry point for Radioptimization (standard library only).
 
-Usage (from any directory, on a fresh machine with Python 3.11):
+Usage (from any directory, on a fresh machine with Python 3.11; Python 3.13 is found as described below):
 
-    python3.11 scripts/dev.py setup            # create .venv and install dependencies
-    python3.11 scripts/dev.py test [ARGS...]   # ruff check . + pytest ARGS...
-    python3.11 scripts/dev.py demo [ARGS...]   # python scripts/demo.py ARGS...
+    python3.11 scripts/dev.py setup                            # the venvs of both Blender lines
+    python3.11 scripts/dev.py test [--line X.Y] [PYTEST ARGS]  # ruff check . + pytest on every line
+    python3.11 scripts/dev.py demo [ARGS...]                   # python scripts/demo.py ARGS... (3.11 line)
 
-Every command first makes sure `.venv` (at the repo root) exists and holds the
-dependencies listed in pyproject.toml, then re-runs itself with the venv's
-interpreter, so the real work always happens inside the venv.
+The project supports two Blender lines, one Python version each ([[tool.radioptimization.lines]] in
+pyproject.toml): Python 3.11 (bpy 5.0.1, venv `.venv`) and Python 3.13 (bpy 5.3.1, venv `.venv-py313`).
+Every command first makes sure the venvs it needs exist and hold [project].dependencies (pip picks each
+line's pins by their python_version markers) plus the dev tools, then runs the work with each venv's
+interpreter. `test` runs ruff once and pytest once per line (with the line's `pytest_args`, then yours),
+and ends with a summary naming every line and whether it ran; `--line X.Y` (repeatable) limits it.
+
+Finding the interpreter of line X.Y, first hit wins (never a fixed path of one machine):
+  1. $RADIOPT_PYTHON_X_Y (e.g. RADIOPT_PYTHON_3_13=/path/to/python3.13);
+  2. the interpreter running this script, if it is X.Y;
+  3. `pythonX.Y` on PATH, if it really runs (a pyenv shim for a version that is not selected refuses);
+  4. pyenv's versions folder (from `pyenv root`, else $PYENV_ROOT, else ~/.pyenv): versions/X.Y.*/bin/pythonX.Y,
+     the newest patch release first.
+Without an interpreter the line is reported as NOT RUN, and the command fails when $CI is set (in CI both
+lines must run).
 """
 
 from __future__ import annotations
@@ -16,64 +28,126 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import shutil
 import subprocess
 import sys
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-VENV = ROOT / ".venv"
-STAMP = VENV / ".radiopt-deps"
-# Set in the environment of the re-executed child so it does not check the venv twice.
-_IN_CHILD = "RADIOPT_DEV_VENV_READY"
+STAMP_NAME = ".radiopt-deps"
 
 
 def log(msg: str) -> None:
     print(f"dev.py: {msg}", file=sys.stderr, flush=True)
 
 
-def venv_python() -> Path:
-    if os.name == "nt":
-        return VENV / "Scripts" / "python.exe"
-    return VENV / "bin" / "python"
+@dataclass(frozen=True)
+class Line:
+    """One supported Blender line: its Python version, venv and test arguments (from pyproject.toml)."""
+
+    python: str  # "3.11"
+    venv: Path
+    blender: str  # the Blender releases of this line, for messages
+    pytest_args: tuple[str, ...]
+
+    @property
+    def venv_python(self) -> Path:
+        return self.venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+
+    @property
+    def env_var(self) -> str:
+        return "RADIOPT_PYTHON_" + self.python.replace(".", "_")
 
 
-def in_venv() -> bool:
-    # Compare prefixes, not executables: the venv's python is usually a symlink to
-    # the base interpreter, so resolving sys.executable would not tell them apart.
-    return Path(sys.prefix).resolve() == VENV.resolve()
-
-
-def dependencies() -> list[str]:
-    """[project].dependencies + [project.optional-dependencies].dev from pyproject.toml."""
+def load_pyproject() -> dict:
     with open(ROOT / "pyproject.toml", "rb") as f:
-        project = tomllib.load(f)["project"]
-    dev = project.get("optional-dependencies", {}).get("dev", [])
-    return list(project.get("dependencies", [])) + list(dev)
+        return tomllib.load(f)
 
 
-def deps_hash(deps: list[str]) -> str:
-    return hashlib.sha256(json.dumps(deps).encode()).hexdigest()
+def lines(pyproject: dict) -> list[Line]:
+    return [Line(python=ln["python"], venv=ROOT / ln["venv"], blender=ln["blender"],
+                 pytest_args=tuple(ln.get("pytest_args", ())))
+            for ln in pyproject["tool"]["radioptimization"]["lines"]]
 
 
-def ensure_venv() -> None:
-    """Create .venv if missing and install dependencies unless the stamp is current."""
-    deps = dependencies()
-    digest = deps_hash(deps)
-    if STAMP.is_file() and STAMP.read_text().strip() == digest and venv_python().exists():
-        log(".venv is up to date")
-        return
-    if not venv_python().exists():
-        log(f"creating .venv and installing {len(deps)} packages")
-        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    else:
-        log(f"dependencies changed: installing {len(deps)} packages into .venv")
-    subprocess.run(
-        [str(venv_python()), "-m", "pip", "install", "--disable-pip-version-check", *deps],
-        check=True,
-    )
+def dependencies(pyproject: dict) -> list[str]:
+    """[project].dependencies + the dev tools, markers kept: pip evaluates them for the venv's Python."""
+    project = pyproject["project"]
+    return list(project.get("dependencies", [])) + list(project.get("optional-dependencies", {}).get("dev", []))
+
+
+def python_version_of(exe: str | Path) -> str | None:
+    """'X.Y' of an interpreter that really runs, else None."""
+    try:
+        proc = subprocess.run([str(exe), "-c", "import sys; print('%d.%d' % sys.version_info[:2])"],
+                              capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return proc.stdout.strip() if proc.returncode == 0 else None
+
+
+def pyenv_roots() -> list[Path]:
+    roots = []
+    if shutil.which("pyenv"):
+        proc = subprocess.run(["pyenv", "root"], capture_output=True, text=True)
+        if proc.returncode == 0 and proc.stdout.strip():
+            roots.append(Path(proc.stdout.strip()))
+    if os.environ.get("PYENV_ROOT"):
+        roots.append(Path(os.environ["PYENV_ROOT"]))
+    roots.append(Path.home() / ".pyenv")
+    return list(dict.fromkeys(roots))
+
+
+def find_interpreter(line: Line) -> tuple[str | None, str]:
+    """(path, how it was found) of a Python for `line`, or (None, what was tried)."""
+    tried = []
+    override = os.environ.get(line.env_var)
+    if override:
+        if python_version_of(override) == line.python:
+            return override, f"${line.env_var}"
+        return None, f"${line.env_var}={override} is not a working Python {line.python}"
+    tried.append(f"${line.env_var} (unset)")
+    if f"{sys.version_info[0]}.{sys.version_info[1]}" == line.python:
+        return sys.executable, "this interpreter"
+    name = f"python{line.python}"
+    on_path = shutil.which(name)
+    if on_path and python_version_of(on_path) == line.python:
+        return on_path, "PATH"
+    tried.append(f"{name} on PATH ({'refuses to run' if on_path else 'absent'})")
+    for root in pyenv_roots():
+        candidates = [p for p in (root / "versions").glob(f"{line.python}.*/bin/{name}")
+                      if re.fullmatch(rf"{re.escape(line.python)}\.\d+", p.parent.parent.name)]
+        candidates.sort(key=lambda p: int(p.parent.parent.name.rsplit(".", 1)[1]), reverse=True)
+        for exe in candidates:
+            if python_version_of(exe) == line.python:
+                return str(exe), f"pyenv ({root})"
+        tried.append(f"pyenv versions in {root}")
+    return None, "tried " + ", ".join(tried)
+
+
+def ensure_venv(line: Line, deps: list[str]) -> bool:
+    """Create the line's venv if missing and install the dependencies unless its stamp is current.
+    Returns False when no interpreter for the line exists (the caller decides whether that fails)."""
+    stamp = line.venv / STAMP_NAME
+    digest = hashlib.sha256(json.dumps([line.python, deps]).encode()).hexdigest()
+    if stamp.is_file() and stamp.read_text().strip() == digest and line.venv_python.exists():
+        log(f"{line.venv.name} (Python {line.python}) is up to date")
+        return True
+    if not line.venv_python.exists():
+        exe, how = find_interpreter(line)
+        if exe is None:
+            log(f"no Python {line.python} for Blender {line.blender}: {how}")
+            return False
+        log(f"creating {line.venv.name} with Python {line.python} ({exe}, found via {how})")
+        subprocess.run([exe, "-m", "venv", str(line.venv)], check=True)
+    log(f"installing {len(deps)} requirements into {line.venv.name}")
+    subprocess.run([str(line.venv_python), "-m", "pip", "install", "--disable-pip-version-check", *deps], check=True)
     # Written only after a successful install, so a failed one is retried next time.
-    STAMP.write_text(digest + "\n")
+    stamp.write_text(digest + "\n")
+    return True
 
 
 def run(*cmd: str | Path) -> int:
@@ -84,51 +158,88 @@ def run(*cmd: str | Path) -> int:
     return subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env).returncode
 
 
-def cmd_test(args: list[str]) -> int:
-    lint = run(sys.executable, "-m", "ruff", "check", ".")
-    tests = run(sys.executable, "-m", "pytest", *args)
-    if lint:
-        log(f"ruff failed (exit {lint})")
-    if tests:
-        log(f"pytest failed (exit {tests})")
-    # Both always run, so one invocation reports every problem.
-    return lint or tests
+def bpy_version(line: Line) -> str:
+    proc = subprocess.run([str(line.venv_python), "-c", "import importlib.metadata as m; print(m.version('bpy'))"],
+                          capture_output=True, text=True)
+    return proc.stdout.strip() or "?"
 
 
-def cmd_demo(args: list[str]) -> int:
-    demo = ROOT / "scripts" / "demo.py"
-    if not demo.is_file():
-        log("scripts/demo.py does not exist yet")
+def prepare(selected: list[Line], deps: list[str]) -> tuple[list[Line], list[str]]:
+    """Ensure each line's venv; returns the lines that are ready and a message per line that is not."""
+    ready, missing = [], []
+    for line in selected:
+        if ensure_venv(line, deps):
+            ready.append(line)
+        else:
+            missing.append(f"Python {line.python} (Blender {line.blender}): NOT RUN, no Python {line.python} "
+                           f"found (set ${line.env_var})")
+    return ready, missing
+
+
+def cmd_setup(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
+    if args:
+        log(f"setup takes no arguments, got {args}")
         return 2
-    return run(sys.executable, demo, *args)
+    ready, missing = prepare(all_lines, deps)
+    for msg in missing:
+        log(msg)
+    return 1 if missing and os.environ.get("CI") else 0
 
 
-COMMANDS = {
-    "setup": lambda args: 0,  # ensure_venv() already ran
-    "test": cmd_test,
-    "demo": cmd_demo,
-}
+def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
+    wanted = []
+    while len(args) >= 2 and args[0] == "--line":
+        wanted.append(args[1])
+        args = args[2:]
+    unknown = set(wanted) - {ln.python for ln in all_lines}
+    if unknown:
+        log(f"--line {', '.join(sorted(unknown))}: the lines are {', '.join(ln.python for ln in all_lines)}")
+        return 2
+    selected = [ln for ln in all_lines if not wanted or ln.python in wanted]
+    ready, missing = prepare(selected, deps)
+    summary, failed = [], False
+    if ready:
+        lint = run(ready[0].venv_python, "-m", "ruff", "check", ".")
+        summary.append(f"ruff: {'passed' if lint == 0 else f'FAILED (exit {lint})'}")
+        failed |= lint != 0
+    for line in ready:
+        log(f"pytest on Python {line.python} (bpy {bpy_version(line)}, {line.venv.name}) "
+            f"{' '.join(line.pytest_args)}".rstrip())
+        code = run(line.venv_python, "-m", "pytest", *line.pytest_args, *args)
+        failed |= code != 0
+        only = f", with {' '.join(line.pytest_args)}" if line.pytest_args else ""
+        summary.append(f"Python {line.python} (bpy {bpy_version(line)}, Blender {line.blender}{only}): "
+                       f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'}")
+    if missing:
+        summary += missing
+        # A developer without Python 3.13 still gets the 3.11 results; CI must run both.
+        failed |= bool(os.environ.get("CI"))
+    for msg in summary:
+        log(msg)
+    return 1 if failed or not ready else 0
+
+
+def cmd_demo(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
+    demo = ROOT / "scripts" / "demo.py"
+    line = all_lines[0]  # the demo needs one Blender line: the first (3.11)
+    if not ensure_venv(line, deps):
+        return 1
+    return run(line.venv_python, demo, *args)
+
+
+COMMANDS = {"setup": cmd_setup, "test": cmd_test, "demo": cmd_demo}
 
 
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in COMMANDS:
         print(__doc__, file=sys.stderr)
         return 2
-    if sys.version_info[:2] != (3, 11):
-        # bpy 5.0 wheels exist only for CPython 3.11 (see requires-python).
-        log(f"needs Python 3.11, this is {sys.version.split()[0]}: run it with python3.11")
-        return 2
+    pyproject = load_pyproject()
     try:
-        if not (in_venv() and os.environ.get(_IN_CHILD)):
-            ensure_venv()
+        return COMMANDS[argv[0]](lines(pyproject), dependencies(pyproject), argv[1:])
     except subprocess.CalledProcessError as exc:
-        log(f"setting up .venv failed (exit {exc.returncode})")
+        log(f"setting up a venv failed (exit {exc.returncode}): {' '.join(map(str, exc.cmd))}")
         return exc.returncode or 1
-    if not in_venv():
-        # Same command line, but with the venv's interpreter.
-        env = dict(os.environ, **{_IN_CHILD: "1"})
-        return subprocess.run([str(venv_python()), str(Path(__file__).resolve()), *argv], env=env).returncode
-    return COMMANDS[argv[0]](argv[1:])
 
 
 if __name__ == "__main__":

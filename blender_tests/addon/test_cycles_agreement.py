@@ -23,6 +23,9 @@ from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
 
 ROOM = (3.0, 4.0, 2.7)
+# Cycles bakes of whole rooms at many samples: run on the 3.11 line only (pyproject.toml, lines).
+pytestmark = pytest.mark.slow
+
 SAMPLES = 128  # point/spot scene; the emissive scene needs more for the bake noise to settle
 
 

@@ -1,19 +1,22 @@
-"""The extension package: scripts/build_extension.py builds a zip that Blender installs and enables.
+"""The extension zips: scripts/build_extension.py builds one per Blender line with Blender's own builder; the
+Blender of this line installs its zip, enables it, solves through the operators and disables it, and
+refuses the other line's zip.
 
-The zip is built for linux-x64 only (the platform these tests run on). Its wheels are kept in pytest's cache
-folder (`.pytest_cache/d/extension-wheels`, or $RADIOPT_WHEEL_CACHE) so that later runs need no network;
-when a wheel is missing the build downloads it with pip, time-bounded, and the test skips only when the
-package registry cannot be reached.
+Both lines' zips are built for linux-x64 (the platform these tests run on) once per module; the wheels come
+from the package registry with `pip download` (the pip cache makes repeats fast). Only when the registry
+cannot be reached is the module skipped, and never when CI is set.
 
-Installing uses the bpy module in subprocesses with an isolated user folder (BLENDER_USER_RESOURCES in
-tmp_path): one installs and enables the zip with `bpy.ops.extensions.package_install_files` and saves the
-preferences, a second one starts fresh (as Blender does after an install), loads them, and checks that the
-add-on is enabled, its operators exist, and the engine imports with scipy, embreex and colour-science taken
-from the wheels Blender installed for extensions, not from this venv.
+Blender runs in subprocesses of this venv's interpreter started with `-S` (no site-packages on sys.path) and
+a sys.path of a folder that links only the bpy module and the packages it declares (numpy, requests, ...:
+what a Blender install has in its own Python), with an isolated user folder (BLENDER_USER_RESOURCES). So
+scipy, embreex, colour-science and Pillow can come only from the wheels Blender installed from the zip; a
+missing or broken wheel fails the test. Every module the add-on loads is checked to come from the standard
+library, that folder, or Blender's extension folders.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
 import json
 import os
@@ -29,10 +32,10 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = REPO_ROOT / "scripts" / "build_extension.py"
 ADDON_DIR = REPO_ROOT / "radioptimization_addon"
-PLATFORM = "linux-x64"
-ALLOWED_PLATFORMS = {"windows-x64", "windows-arm64", "macos-x64", "macos-arm64", "linux-x64", "linux-arm64"}
-BUILD_TIMEOUT = 150  # seconds; a cold cache downloads about 60 MB of wheels
-BLENDER_TIMEOUT = 120
+MODULE = "bl_ext.user_default.radioptimization_addon"
+THIS_PYTHON = "{}.{}".format(*sys.version_info[:2])
+BUILD_TIMEOUT = 300  # seconds; a cold pip cache downloads about 120 MB of wheels
+BLENDER_TIMEOUT = 180
 
 
 def _load_script():
@@ -44,185 +47,226 @@ def _load_script():
 
 
 build_extension = _load_script()
-
-
-def _wheel_cache(request, tmp_path_factory) -> Path:
-    if os.environ.get("RADIOPT_WHEEL_CACHE"):
-        return Path(os.environ["RADIOPT_WHEEL_CACHE"])
-    cache = getattr(request.config, "cache", None)
-    if cache is not None:
-        return Path(cache.mkdir("extension-wheels"))
-    return tmp_path_factory.mktemp("extension-wheels")
+LINES, DEPENDENCIES = build_extension.load_lines()
+THIS_LINE = next(ln for ln in LINES if ln.python == THIS_PYTHON)
 
 
 @pytest.fixture(scope="module")
-def built(request, tmp_path_factory) -> dict:
-    """Build the linux-x64 package once for this module; returns the zip path, its manifest and listing."""
-    wheels_dir = _wheel_cache(request, tmp_path_factory)
+def built(tmp_path_factory) -> dict[str, Path]:
+    """Python version -> the linux-x64 zip of that line."""
     out = tmp_path_factory.mktemp("extension-dist")
-    env = dict(os.environ, PIP_DEFAULT_TIMEOUT="15", PIP_RETRIES="1")
-    cmd = [sys.executable, str(SCRIPT), "--platforms", PLATFORM, "--out", str(out), "--wheels-dir", str(wheels_dir)]
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT, env=env, cwd=REPO_ROOT)
-    except subprocess.TimeoutExpired:
-        pytest.skip(f"downloading the {PLATFORM} wheels took over {BUILD_TIMEOUT} s: is the registry reachable?")
-    if proc.returncode == build_extension.EXIT_DOWNLOAD_ERROR:
-        why = [ln for ln in proc.stderr.splitlines() if build_extension.DOWNLOAD_FAILED in ln][-1:] or [""]
-        pytest.skip(f"the package registry is unreachable, so the {PLATFORM} wheels cannot be downloaded: {why[0]}")
+    cmd = [sys.executable, str(SCRIPT), "--lines", ",".join(ln.python for ln in LINES), "--platforms", "linux-x64",
+           "--out", str(out)]
+    env = dict(os.environ, PIP_DEFAULT_TIMEOUT="20", PIP_RETRIES="2")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT, env=env, cwd=REPO_ROOT)
+    if proc.returncode == build_extension.EXIT_DOWNLOAD_ERROR and not os.environ.get("CI"):
+        pytest.skip(f"{build_extension.DOWNLOAD_FAILED}: {proc.stderr.strip().splitlines()[-1]}")
     assert proc.returncode == 0, f"build failed:\n{proc.stdout}\n{proc.stderr}"
-    zips = sorted(out.glob("*.zip"))
-    assert len(zips) == 1, zips
-    with zipfile.ZipFile(zips[0]) as zf:
-        names = zf.namelist()
-        manifest = tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8"))
-    return {"zip": zips[0], "names": names, "manifest": manifest, "log": proc.stderr, "wheels_dir": wheels_dir}
+    zips = {ln.python: out / f"radioptimization_addon-0.1.0-{ln.suffix}.zip" for ln in LINES}
+    assert sorted(out.glob("*.zip")) == sorted(zips.values())
+    return zips
+
+
+def _manifest(zip_path: Path) -> tuple[dict, list[str]]:
+    with zipfile.ZipFile(zip_path) as zf:
+        return tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8")), zf.namelist()
 
 
 def test_repo_manifest_has_no_wheel_list():
-    # The list is generated into the packaged copy only; the repo copy stays buildable for development.
+    # The list is generated into the packaged copy only; the repo copy stays as it is for development.
     with open(ADDON_DIR / "blender_manifest.toml", "rb") as f:
         manifest = tomllib.load(f)
-    assert "wheels" not in manifest
-    assert set(manifest["platforms"]) <= ALLOWED_PLATFORMS
+    assert "wheels" not in manifest and "blender_version_max" not in manifest
+    assert manifest["blender_version_min"] == "4.2.0"
 
 
-def test_packaged_manifest_generation_keeps_everything_else():
-    source = (ADDON_DIR / "blender_manifest.toml").read_text(encoding="utf-8")
+def test_packaged_manifest_sets_the_lines_range_and_keeps_everything_else():
+    with open(ADDON_DIR / "blender_manifest.toml", "rb") as f:
+        source = tomllib.load(f)
     wheels = ["./wheels/a-1.0-py3-none-any.whl", "./wheels/b-2.0-cp311-cp311-win_amd64.whl"]
-    text = build_extension.packaged_manifest(source, ["windows-x64"], wheels)
-    before, after = tomllib.loads(source), tomllib.loads(text)
-    assert after["wheels"] == wheels and after["platforms"] == ["windows-x64"]
-    before.update(wheels=wheels, platforms=["windows-x64"])
-    assert after == before
+    for line in LINES:
+        after = tomllib.loads(build_extension.packaged_manifest(source, line, ["windows-x64"], wheels))
+        expected = dict(source, wheels=wheels, platforms=["windows-x64"], blender_version_min=line.blender_version_min)
+        if line.blender_version_max:
+            expected["blender_version_max"] = line.blender_version_max
+        assert after == expected
 
 
-def test_blender_shipped_packages_are_never_bundled():
-    roots = {r.name for r in build_extension.root_requirements()}
-    assert roots == {"scipy", "embreex", "colour-science", "pillow"}
+def test_lines_cover_the_supported_blenders_without_gap_or_overlap():
+    assert [ln.python for ln in LINES] == ["3.11", "3.13"]
+    old, new = LINES
+    assert old.blender_version_min == "4.2.0" and new.blender_version_min == old.blender_version_max == "5.1.0"
+    assert new.blender_version_max is None
+
+
+def test_bundled_requirements_leave_out_what_blender_ships():
+    for line in LINES:
+        reqs = {build_extension.Requirement(r).name: str(build_extension.Requirement(r).specifier)
+                for r in build_extension.bundled_requirements(line, DEPENDENCIES)}
+        assert set(reqs) == {"scipy", "embreex", "colour-science", "pillow"}, line
+        # Blender 4.2 ships numpy 1.24.3, too old for scipy 1.17; the 3.13 line bundles what it tests.
+        assert reqs["scipy"] == {"3.11": "==1.15.3", "3.13": "==1.18.1"}[line.python]
     for name in ("numpy", "bpy", "requests", "certifi", "idna", "urllib3", "charset-normalizer", "cython",
-                 "zstandard"):
+                 "zstandard", "cattrs", "attrs"):
         assert name in build_extension.BLENDER_SHIPPED
 
 
-def test_manifest_in_the_zip(built):
-    m = built["manifest"]
-    assert m["schema_version"] == "1.0.0"
-    assert m["id"] == "radioptimization_addon"
-    assert m["version"]
-    assert m["type"] == "add-on"
-    assert m["blender_version_min"] == "4.2.0"
-    assert m["license"] == ["SPDX:GPL-3.0-or-later"]
-    assert m["platforms"] == [PLATFORM]
-    assert set(m["platforms"]) <= ALLOWED_PLATFORMS
-    assert built["zip"].name == f"{m['id']}-{m['version']}.zip"
-    assert built["names"][0] == "blender_manifest.toml"  # at the zip root, as Blender's builder writes it
-
-
-def test_wheels_in_the_zip(built):
-    listed = built["manifest"]["wheels"]
-    names = set(built["names"])
-    assert listed and all(w.startswith("./wheels/") and w.endswith(".whl") for w in listed)
+@pytest.mark.parametrize("python", [ln.python for ln in LINES])
+def test_zip_holds_the_add_on_and_only_its_lines_wheels(built, python):
+    line = next(ln for ln in LINES if ln.python == python)
+    m, names = _manifest(built[python])
+    assert (m["id"], m["type"], m["schema_version"]) == ("radioptimization_addon", "add-on", "1.0.0")
+    assert m["license"] == ["SPDX:GPL-3.0-or-later"] and m["platforms"] == ["linux-x64"]
+    assert (m["blender_version_min"], m.get("blender_version_max")) == (line.blender_version_min,
+                                                                       line.blender_version_max)
+    assert names[0] == "blender_manifest.toml"  # at the zip root, as Blender's builder writes it
+    listed = m["wheels"]
     assert {w.removeprefix("./") for w in listed} == {n for n in names if n.endswith(".whl")}
     dists = {}
     for w in listed:
-        name, version, _build, tags = build_extension.parse_wheel_filename(Path(w).name)
+        name, _version, _build, tags = build_extension.parse_wheel_filename(Path(w).name)
         assert name not in dists, f"two wheels of {name}"
-        dists[name] = tags
-    assert "numpy" not in dists
+        dists[name] = {t.interpreter for t in tags}
+    assert {"scipy", "embreex", "colour-science", "pillow"} <= set(dists)
     assert not set(dists) & build_extension.BLENDER_SHIPPED
-    assert {"scipy", "embreex", "colour-science"} <= set(dists)
-    supported = set(build_extension.supported_tags(PLATFORM))
-    for name, tags in dists.items():
-        assert tags & supported, f"{name} wheel does not install on {PLATFORM}"
-
-
-def test_addon_files_in_the_zip(built):
-    names = set(built["names"])
+    for name, interpreters in dists.items():
+        assert interpreters <= {"py3", line.tag}, f"{name}: {interpreters} in the Python {python} zip"
     sources = {p.relative_to(ADDON_DIR).as_posix() for p in ADDON_DIR.rglob("*.py") if "__pycache__" not in p.parts}
-    assert "__init__.py" in sources and "engine/solver.py" in sources
-    assert sources <= names
+    assert {"__init__.py", "engine/solver.py", "blender/operators.py"} <= sources <= set(names)
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc") or n.startswith(("/", ".."))]
 
 
-def test_zipfile_fallback_matches_blenders_builder(built, tmp_path):
-    # Without Blender's builder the script writes the zip itself; it must hold the same files.
-    cmd = [sys.executable, str(SCRIPT), "--platforms", PLATFORM, "--out", str(tmp_path), "--wheels-dir",
-           str(built["wheels_dir"]), "--no-download", "--builder", "zipfile"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT, cwd=REPO_ROOT)
-    assert proc.returncode == 0, proc.stderr
-    with zipfile.ZipFile(tmp_path / built["zip"].name) as zf, zipfile.ZipFile(built["zip"]) as ref:
-        assert sorted(zf.namelist()) == sorted(ref.namelist())
-        assert zf.read("blender_manifest.toml") == ref.read("blender_manifest.toml")
-        assert zf.testzip() is None
+def _requirement_closure(name: str) -> list[importlib.metadata.Distribution]:
+    """The distribution `name` and everything it requires (markers evaluated here), as installed."""
+    seen, todo, dists = set(), [name], []
+    while todo:
+        req = build_extension.Requirement(todo.pop())
+        key = build_extension.canonicalize_name(req.name)
+        if key in seen or (req.marker and not req.marker.evaluate({"extra": ""})):
+            continue
+        seen.add(key)
+        dist = importlib.metadata.distribution(key)
+        dists.append(dist)
+        todo += dist.requires or []
+    return dists
 
 
-_INSTALL = """
+@pytest.fixture(scope="module")
+def bpy_only(tmp_path_factory) -> Path:
+    """A folder of links to bpy and the packages the bpy module declares: a Blender's own Python packages."""
+    folder = tmp_path_factory.mktemp("bpy-only")
+    for dist in _requirement_closure("bpy"):
+        for top in {Path(str(f)).parts[0] for f in dist.files or ()}:
+            source = Path(dist.locate_file(top))
+            if top not in ("..", "__pycache__") and source.exists() and not (folder / top).exists():
+                (folder / top).symlink_to(source)
+    assert (folder / "bpy").is_dir() and (folder / "numpy").is_dir() and not (folder / "scipy").exists()
+    return folder
+
+
+_PRELUDE = """
 import json, sys
+sys.path[:] = [{folder!r}] + [p for p in sys.path if "-packages" not in p]
 import bpy
-result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo="user_default", enable_on_install=True)
-state = {"result": sorted(result), "enabled": sorted(bpy.context.preferences.addons.keys()),
-         "operator": hasattr(bpy.types, "RADIOPT_OT_optimize")}
-bpy.ops.wm.save_userpref()
-print("STATE=" + json.dumps(state))
 """
 
-_CHECK = """
-import importlib, json, pkgutil, sys
-import bpy
+_INSTALL = """
+result = bpy.ops.extensions.package_install_files(filepath=sys.argv[1], repo="user_default", enable_on_install=True)
+bpy.ops.wm.save_userpref()
+print("STATE=" + json.dumps({"result": sorted(result), "enabled": sorted(bpy.context.preferences.addons.keys())}))
+"""
+
+_USE = """
+import importlib, pkgutil, sysconfig
+from pathlib import Path
 bpy.ops.wm.read_userpref()
 module = "bl_ext.user_default.radioptimization_addon"
 state = {"enabled": module in bpy.context.preferences.addons, "ops": sorted(dir(bpy.ops.radiopt))}
 engine = importlib.import_module(module + ".engine")
 for info in pkgutil.iter_modules(engine.__path__):
     importlib.import_module(module + ".engine." + info.name)
-import colour, embreex, scipy
-state["files"] = {m.__name__: m.__file__ for m in (embreex, scipy, colour)}
-state["site_packages"] = [p for p in sys.path if "extensions" in p and p.endswith("site-packages")]
-state["loaded"] = {n: getattr(m, "__file__", None) for n, m in list(sys.modules.items()) if "." not in n}
+import colour, embreex, PIL, scipy
+state["files"] = {m.__name__: m.__file__ for m in (embreex, scipy, colour, PIL)}
+
+# One solve through the operators: a closed 3 x 3 x 2.5 m room (faces inward) around a 100 W point light.
+for obj in list(bpy.data.objects):
+    bpy.data.objects.remove(obj)
+sx, sy, sz = 3.0, 3.0, 2.5
+verts = [(x, y, z) for z in (0, sz) for y in (0, sy) for x in (0, sx)]
+faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+mesh = bpy.data.meshes.new("Room")
+mesh.from_pydata(verts, [], faces)
+room = bpy.data.objects.new("Room", mesh)
+bpy.context.scene.collection.objects.link(room)
+light = bpy.data.lights.new("Lamp", "POINT")
+light.energy = 100.0
+lamp = bpy.data.objects.new("Lamp", light)
+lamp.location = (1.5, 1.5, 1.5)
+bpy.context.scene.collection.objects.link(lamp)
+bpy.context.scene.radiopt.max_element_size = 0.5
+state["solve"] = sorted(bpy.ops.radiopt.compute_baseline())
+attr = room.data.color_attributes.get("Radiosity")
+values = [c for d in attr.data for c in d.color[:3]] if attr else []
+status = bpy.context.scene.radiopt.status
+state["radiance"] = [min(values), max(values)] if values else None
+state["elements"], state["total_power"] = status.elements, status.total_power
+
+# (bl_ext's namespace modules have placeholder names such as "[bl_ext]" instead of a file.)
+state["loaded"] = sorted({f for m in list(sys.modules.values()) if isinstance(f := getattr(m, "__file__", None), str)
+                          and Path(f).is_absolute()})
+bpy.ops.preferences.addon_disable(module=module)
+state["enabled_after_disable"] = module in bpy.context.preferences.addons
+state["operator_after_disable"] = hasattr(bpy.types, "RADIOPT_OT_compute_baseline")
 print("STATE=" + json.dumps(state))
 """
 
 
-def _run_bpy(code: str, *args: str, user_dir: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER_")}
+def _run_blender(code: str, *args: str, folder: Path, user_dir: Path) -> tuple[dict, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("BLENDER_USER_", "PYTHON"))}
     env["BLENDER_USER_RESOURCES"] = str(user_dir)
-    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env,
-                          timeout=BLENDER_TIMEOUT, cwd=user_dir)
+    proc = subprocess.run([sys.executable, "-S", "-c", _PRELUDE.format(folder=str(folder)) + code, *args],
+                          capture_output=True, text=True, env=env, timeout=BLENDER_TIMEOUT, cwd=user_dir)
+    output = proc.stdout + proc.stderr
     states = [line[len("STATE="):] for line in proc.stdout.splitlines() if line.startswith("STATE=")]
-    assert proc.returncode == 0 and states, f"bpy subprocess failed:\n{proc.stdout}\n{proc.stderr}"
-    return json.loads(states[-1])
+    assert proc.returncode == 0 and states, f"Blender subprocess failed:\n{output}"
+    return json.loads(states[-1]), output
 
 
-def test_blender_installs_and_enables_the_zip(built, tmp_path):
-    import bpy
-
-    if not hasattr(bpy.types, "EXTENSIONS_OT_package_install_files"):
-        pytest.skip("this bpy has no extensions.package_install_files operator")
+def test_this_blender_installs_enables_solves_and_disables(built, bpy_only, tmp_path):
     user = tmp_path / "blender-user"
     user.mkdir()
+    installed, _ = _run_blender(_INSTALL, str(built[THIS_PYTHON]), folder=bpy_only, user_dir=user)
+    assert installed["result"] == ["FINISHED"] and MODULE in installed["enabled"]
+    site = user / "extensions" / ".local" / "lib" / f"python{THIS_PYTHON}" / "site-packages"
+    assert (site / "embreex").is_dir() and (site / "scipy").is_dir() and not (site / "numpy").exists()
 
-    installed = _run_bpy(_INSTALL, str(built["zip"]), user_dir=user)
-    assert installed["result"] == ["FINISHED"]
-    assert "bl_ext.user_default.radioptimization_addon" in installed["enabled"]
-    assert installed["operator"]
-
-    site = user / "extensions" / ".local" / "lib" / "python3.11" / "site-packages"
-    assert (site / "embreex").is_dir() and (site / "scipy").is_dir()
-    assert not (site / "numpy").exists()
-
-    # A fresh start, as after restarting Blender: the extension site-packages come before the venv's.
-    state = _run_bpy(_CHECK, user_dir=user)
-    assert state["enabled"]
+    # A fresh start, as after restarting Blender.
+    state, output = _run_blender(_USE, folder=bpy_only, user_dir=user)
+    assert state["enabled"], output
     assert {"compute_baseline", "optimize", "apply", "revert", "cancel"} <= set(state["ops"])
-    assert [Path(p).resolve() for p in state["site_packages"]] == [site.resolve()]
     for name, file in state["files"].items():
         assert Path(file).resolve().is_relative_to(site.resolve()), f"{name} imported from {file}, not the wheels"
-    # Nothing the add-on needs may come from this venv except what Blender itself ships.
-    venv_site = Path(sysconfig.get_paths()["purelib"]).resolve()
-    blender_has = {"bpy", "numpy", "requests", "certifi", "idna", "urllib3", "charset_normalizer", "Cython",
-                   "cython", "zstandard", "_distutils_hack"}
-    origins = {n: Path(f).resolve() for n, f in state["loaded"].items() if f}
-    # Blender's own Python modules (addon_utils, bpy_extras, ...) live in the bpy module's folder.
-    bpy_dir = venv_site / "bpy"
-    from_venv = {n for n, f in origins.items() if f.is_relative_to(venv_site) and not f.is_relative_to(bpy_dir)}
-    assert from_venv <= blender_has, f"imported from the venv instead of the package: {from_venv - blender_has}"
+    assert state["solve"] == ["FINISHED"], output
+    assert state["elements"] > 0 and state["total_power"] == pytest.approx(100.0)
+    low, high = state["radiance"]
+    assert 0.0 < low < high, state["radiance"]  # every corner of the closed room receives light
+    assert not state["enabled_after_disable"] and not state["operator_after_disable"]
+
+    # Nothing may come from this venv's site-packages but bpy and what it declares (through the folder).
+    allowed = [Path(sysconfig.get_paths()[k]).resolve() for k in ("stdlib", "platstdlib")]
+    allowed += [p.resolve() for p in bpy_only.iterdir()] + [user.resolve()]
+    strays = [f for f in state["loaded"] if not any(Path(f).resolve().is_relative_to(a) for a in allowed)]
+    assert not strays, f"loaded from outside Blender's Python and the extension: {strays[:10]}"
+
+
+def test_this_blender_refuses_the_other_lines_zip(built, bpy_only, tmp_path):
+    user = tmp_path / "blender-user"
+    user.mkdir()
+    other = next(ln for ln in LINES if ln.python != THIS_PYTHON)
+    state, output = _run_blender(_INSTALL, str(built[other.python]), folder=bpy_only, user_dir=user)
+    assert MODULE not in state["enabled"]
+    assert not (user / "extensions" / "user_default" / "radioptimization_addon").exists()
+    # The message names the Blender range the zip is for.
+    range_message = ("must be less than the maximum version (5.1.0)" if THIS_LINE.python == "3.13"
+                     else "doesn't meet the minimum supported version (5.1.0)")
+    assert range_message in output, output

@@ -18,6 +18,7 @@ def test_the_three_samples_are_there():
     assert {p.stem for p in SAMPLES} == {"conference_room", "open_office", "cornell_box"}
 
 
+@pytest.mark.slow  # whole studies (~1 min): run on the 3.11 line only (pyproject.toml, lines)
 @pytest.mark.parametrize("blend", SAMPLES, ids=lambda p: p.stem)
 def test_sample_optimizes_out_of_the_box_and_meets_its_goals(blend, tmp_path):
     rep = tmp_path / "r.json"
