@@ -20,6 +20,7 @@ import cycles_bake as cb  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
 from radioptimization_addon.blender import color_attributes  # noqa: E402
+from radioptimization_addon.blender.spot_writeback import light_nodes_in_use  # noqa: E402
 from radioptimization_addon.blender.worker import Worker  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 
@@ -104,9 +105,10 @@ def snapshot():
         }
     lights = {}
     for light in bpy.data.lights:
+        # (From Blender 5.1 on every light has its default node tree in use; use_nodes is deprecated.)
+        in_use = light_nodes_in_use(light)
         lights[light.name] = {"rna": _rna(light, skip={"use_nodes"}), "idprops": _idprops(light),
-                              "use_nodes": light.use_nodes,
-                              "tree": _tree(light.node_tree) if light.use_nodes else None}
+                              "nodes_in_use": in_use, "tree": _tree(light.node_tree) if in_use else None}
     materials = {m.name: {"diffuse": _value(m.diffuse_color), "tree": _tree(m.node_tree)} for m in bpy.data.materials
                  if m.users}  # orphans are not saved
     return {"objects": objects, "lights": lights, "materials": materials,

@@ -216,7 +216,7 @@ def test_apply_is_idempotent_and_round_trips(tmp_path):
     assert sw.read_cosn_spot(light) is None
     assert sw.COSN_PROPERTY not in data
     assert not [n for n in data.node_tree.nodes if n.name.startswith("Radiopt")]
-    assert not data.use_nodes
+    assert not sw.light_nodes_in_use(data)  # a plain light again (5.1+ keeps the default tree in use)
     assert sw.GROUP_NAME not in bpy.data.node_groups
     assert data.type == "SPOT" and math.isclose(data.spot_size, size, rel_tol=1e-6)
 
@@ -235,7 +235,7 @@ def test_save_and_restore_state():
     sw.restore_state(light, before)
     assert sw.read_cosn_spot(light) is None
     assert light.data.type == "POINT"
-    assert not light.data.use_nodes and sw.GROUP_NAME not in bpy.data.node_groups
+    assert not sw.light_nodes_in_use(light.data) and sw.GROUP_NAME not in bpy.data.node_groups
 
 
 def test_rejects_bad_input():

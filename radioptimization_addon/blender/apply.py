@@ -433,7 +433,9 @@ def record_light(obj, rec: Recorder) -> None:
         rec.set(obj, path, _plain(_get(obj, path)))
     data = obj.data
     for path in ("energy", "spot_size", "spot_blend", "color", "use_nodes"):
-        if hasattr(data, path):
+        prop = data.bl_rna.properties.get(path)
+        # Light.use_nodes is deprecated from Blender 5.1 on (every light then uses its node tree).
+        if prop is not None and not prop.is_deprecated:
             rec.set(data, path, _plain(_get(data, path)))
     rec.step({"op": "cosn", "object": obj.name, "state": spot_writeback.save_state(obj)})
     key = spot_writeback.COSN_PROPERTY

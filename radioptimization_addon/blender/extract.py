@@ -72,6 +72,7 @@ import numpy as np
 from ..engine import light_units
 from ..engine.errors import InputError
 from ..engine.scene import SURFACE_CLASSES, AreaLight, MeshObject, PointLight, Scene, SpotLight
+from .spot_writeback import light_nodes_in_use
 
 # Cycles' surface for objects without a material: a Principled BSDF, base colour 0.8, Specular IOR Level
 # 0.5 (measured: a DIFFUSE bake gives 0.770 = 0.8 × 0.9626).
@@ -495,7 +496,7 @@ class _Extractor:
         if getattr(data, "use_temperature", False):
             color = color * np.array(data.temperature_color[:3], dtype=np.float64)
         has_cosn = COSN_PROPERTY in ob.original or COSN_PROPERTY in data.original
-        if _flag(data, "use_nodes", False) and data.node_tree is not None and not has_cosn:
+        if light_nodes_in_use(data) and not has_cosn:
             self.warn(f"light '{name}': its node setup is ignored (power and colour are used)")
         position = matrix[:3, 3] * self.scale
         soft = dict(radius=float(getattr(data, "shadow_soft_size", 0.0)) * self.scale,

@@ -56,6 +56,7 @@ Data API only (no operators), so it works in a background job and in ``bpy`` mod
 from __future__ import annotations
 
 import math
+import warnings
 
 import bpy
 from mathutils import Matrix, Vector
@@ -248,7 +249,7 @@ def _our_nodes(tree):
 
 def _install_nodes(data, cone_cos: float, cone_width: float, exponent: float) -> None:
     # Light node trees exist in 4.2 and 5.0 (``use_nodes`` creates the default Emission -> Light Output).
-    data.use_nodes = True
+    _set_use_nodes(data, True)
     tree = data.node_tree
     output = _light_output(tree)
     emission = _emission_node(tree, output, create=True)
@@ -270,6 +271,23 @@ def _install_nodes(data, cone_cos: float, cone_width: float, exponent: float) ->
     if not (len(strength.links) == 1 and strength.links[0].from_node == node):
         _unlink(tree, strength)
         tree.links.new(node.outputs["Strength"], strength)
+
+
+def _set_use_nodes(data, value: bool) -> None:
+    """A light's ``use_nodes``: off by default up to Blender 5.0; from 5.1 on every light has its node tree
+    (the default Emission -> Light Output) and the property is deprecated, setting it does nothing."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        data.use_nodes = value
+
+
+def light_nodes_in_use(data) -> bool:
+    """Whether a light's node tree changes what it emits: in use and more than the default tree (which every
+    light has from Blender 5.1 on)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        used = bool(getattr(data, "use_nodes", False))
+    return used and data.node_tree is not None and not _is_trivial(data.node_tree)
 
 
 def _is_trivial(tree) -> bool:
@@ -386,7 +404,7 @@ def remove_cosn_spot(light_object) -> None:
             if emission is not None and not emission.inputs["Strength"].is_linked:
                 emission.inputs["Strength"].default_value = 1.0
         if _is_trivial(tree):
-            data.use_nodes = False
+            _set_use_nodes(data, False)
     group = bpy.data.node_groups.get(GROUP_NAME)
     if group is not None and group.users == 0:
         bpy.data.node_groups.remove(group)
