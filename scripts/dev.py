@@ -32,6 +32,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -205,11 +206,13 @@ def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
     for line in ready:
         log(f"pytest on Python {line.python} (bpy {bpy_version(line)}, {line.venv.name}) "
             f"{' '.join(line.pytest_args)}".rstrip())
+        start = time.monotonic()
         code = run(line.venv_python, "-m", "pytest", *line.pytest_args, *args)
         failed |= code != 0
         only = f", with {' '.join(line.pytest_args)}" if line.pytest_args else ""
         summary.append(f"Python {line.python} (bpy {bpy_version(line)}, Blender {line.blender}{only}): "
-                       f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'}")
+                       f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'} "
+                       f"in {time.monotonic() - start:.0f} s")
     if missing:
         summary += missing
         # A developer without Python 3.13 still gets the 3.11 results; CI must run both.
