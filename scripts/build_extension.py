@@ -175,7 +175,7 @@ def download_wheels(line: Line, platform: str, requirements: list[str], dest: Pa
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         output = proc.stdout + proc.stderr
-        errors = "\n".join(ln for ln in output.splitlines() if "ERROR" in ln or "conflict" in ln.lower())
+        errors = "\n".join(ln for ln in output.splitlines() if ln.startswith("ERROR"))
         if _NETWORK_TROUBLE.search(output):
             raise BuildError(f"{DOWNLOAD_FAILED} (pip download for Python {line.python}, {platform}):\n{errors}",
                              EXIT_DOWNLOAD_ERROR)

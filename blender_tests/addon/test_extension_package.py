@@ -111,6 +111,18 @@ def test_bundled_requirements_leave_out_what_blender_ships():
         assert name in build_extension.BLENDER_SHIPPED
 
 
+def test_a_wheel_that_needs_a_newer_numpy_than_blenders_fails_the_build(tmp_path):
+    # scipy 1.17.1 (the 3.11 venv's) needs numpy>=1.26.4; Blender 4.2 ships 1.24.3.
+    line = next(ln for ln in LINES if ln.python == "3.11")
+    reqs = [r for r in build_extension.bundled_requirements(line, DEPENDENCIES) if not r.startswith("scipy")]
+    with pytest.raises(build_extension.BuildError) as err:
+        build_extension.download_wheels(line, "linux-x64", [*reqs, "scipy==1.17.1"], tmp_path)
+    if err.value.code == build_extension.EXIT_DOWNLOAD_ERROR and not os.environ.get("CI"):
+        pytest.skip(str(err.value))
+    assert err.value.code == build_extension.EXIT_BUILD_FAILED
+    assert "numpy 1.24.3" in str(err.value) and "scipy==1.17.1" in str(err.value)
+
+
 @pytest.mark.parametrize("python", [ln.python for ln in LINES])
 def test_zip_holds_the_add_on_and_only_its_lines_wheels(built, python):
     line = next(ln for ln in LINES if ln.python == python)
