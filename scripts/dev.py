@@ -209,7 +209,8 @@ def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
         start = time.monotonic()
         code = run(line.venv_python, "-m", "pytest", *line.pytest_args, *args)
         failed |= code != 0
-        only = f", with {' '.join(line.pytest_args)}" if line.pytest_args else ""
+        given = [*line.pytest_args, *args]  # a later -m of yours overrides the line's
+        only = f", pytest {' '.join(given)}" if given else ""
         summary.append(f"Python {line.python} (bpy {bpy_version(line)}, Blender {line.blender}{only}): "
                        f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'} "
                        f"in {time.monotonic() - start:.0f} s")
