@@ -229,13 +229,14 @@ def _per_element(scene: Scene, object_id: np.ndarray, source: np.ndarray, field:
     return out
 
 
-def estimate_elements(scene: Scene, max_element_size: float) -> int:
-    """Element count of the light mesh, estimated without building it (linear in the triangles): the
-    clusters of the triangles no longer than ``max_element_size`` s, plus for each longer triangle the
-    pieces its bisection makes (about max(L/s, 4·area/s²)). Exact for scenes of small triangles; for
-    large triangles it counts pieces that may still share a cell (an upper estimate)."""
+def estimate_light_mesh(scene: Scene, max_element_size: float) -> tuple[int, int]:
+    """Element and piece counts of the light mesh, estimated without building it (linear in the
+    triangles). Elements: the clusters of the triangles no longer than ``max_element_size`` s, plus for
+    each longer triangle the pieces its bisection makes (about max(L/s, 4·area/s²)); exact for scenes of
+    small triangles, for large triangles an upper estimate (it counts pieces that may still share a
+    cell). Pieces: the small triangles themselves plus those bisection pieces."""
     s = float(max_element_size)
-    total = 0
+    total = pieces = 0
     for m in scene.meshes:
         tri = m.triangle_points()
         if not len(tri):
@@ -245,8 +246,10 @@ def estimate_elements(scene: Scene, max_element_size: float) -> int:
         tri, cross, norm = tri[good], cross[good], norm[good]
         longest = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(axis=1)
         large = longest > s * (1 + 1e-9)
-        total += int(np.sum(np.maximum(np.ceil(longest[large] / s), np.ceil(2 * norm[large] / (s * s)))))
+        bisected = int(np.sum(np.maximum(np.ceil(longest[large] / s), np.ceil(2 * norm[large] / (s * s)))))
+        total += bisected
         small = ~large
+        pieces += bisected + int(small.sum())
         if small.any():
             material = np.unique(np.hstack([m.reflectance[good][small], m.emission[good][small]]), axis=0,
                                  return_inverse=True)[1]
@@ -255,7 +258,12 @@ def estimate_elements(scene: Scene, max_element_size: float) -> int:
             key = np.column_stack([np.asarray(material).reshape(-1), normal_bins(cross[small] / norm[small, None]),
                                    cell])
             total += len(np.unique(key, axis=0))
-    return total
+    return total, pieces
+
+
+def estimate_elements(scene: Scene, max_element_size: float) -> int:
+    """Element count of the light mesh, estimated without building it (see estimate_light_mesh)."""
+    return estimate_light_mesh(scene, max_element_size)[0]
 
 
 def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray):

@@ -8,16 +8,18 @@ directions) in a sparse solve. The optimization layer builds on exactly these tw
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import InputError, LimitError
+from .errors import LimitError
 from .form_factors import form_factors, ray_offset
 from .lights import Source, build_sources
-from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_elements
+from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_light_mesh
 from .photometry import illuminance_lx, luminance_cd_m2
 from .raycast import RayCaster
 from .scene import Scene
@@ -26,6 +28,9 @@ from .solver import SolutionSpan, SolveInfo, Transport
 
 @dataclass
 class Settings:
+    """The engine's settings; their ranges, checked for the spec and the panel alike, are
+    ``problem.SETTING_RANGES``."""
+
     max_element_size: float = 0.25  # metres
     rays_per_side: int = 128  # form-factor rays per element side
     direct_samples: int = 4  # shadow-ray sample points per element for point and spot lights
@@ -36,26 +41,9 @@ class Settings:
     max_iterations: int = 1000
     threads: int | None = None
 
-    @classmethod
-    def from_dict(cls, d: dict, path: str = "settings") -> Settings:
-        s = cls()
-        for key, value in (d or {}).items():
-            if not hasattr(s, key):
-                raise InputError(f"{path}.{key}: unknown setting (known: {', '.join(cls.__dataclass_fields__)})")
-            expected = type(getattr(s, key)) if getattr(s, key) is not None else int
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, expected) or isinstance(value, bool):
-                raise InputError(f"{path}.{key}: expected {expected.__name__}, got {value!r}")
-            setattr(s, key, value)
-        for key in ("max_element_size", "rays_per_side", "direct_samples", "area_samples", "max_elements",
-                    "tolerance"):
-            if not getattr(s, key) > 0:
-                raise InputError(f"{path}.{key}: must be positive, got {getattr(s, key)!r}")
-        return s
 
-
-# Measured with scripts/bench_scale.py (see estimated_memory_gb): bytes per unit of each part.
+# Peak memory of building and solving a model, measured with scripts/bench_scale.py (peak RSS of a fresh
+# process per size; see estimated_memory_gb): bytes per unit of each part.
 MEMORY_BASE_GB = 0.35  # interpreter, numpy/scipy/embree, the scene's own arrays at small sizes
 BYTES_PER_PIECE = 700  # piece arrays, Embree's copy and BVH, adjacency/interpolation work arrays
 BYTES_PER_NONZERO = 40  # F while built and sliced, Fᵀ, float64 working copies (peak during the build)
@@ -67,37 +55,57 @@ BYTES_PER_SOURCE_ELEMENT = 60  # each source's irradiance per unit strength on b
 def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
     """Peak memory of building and solving a model, in GB (10^9 bytes): a fixed base, the pieces (true
     triangles), the form-factor matrix (about NONZEROS_PER_RAY distinct sides per ray, rays_per_side per
-    side, two sides per element) at its peak while built, and per-element and per-source arrays.
-    Calibrated on scripts/bench_scale.py's office (README: estimate against measured peak RSS)."""
-    nnz = 2 * elements * settings.rays_per_side * NONZEROS_PER_RAY
-    total = (pieces * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO + elements * BYTES_PER_ELEMENT
-             + sources * elements * BYTES_PER_SOURCE_ELEMENT)
+    side, two sides per element; a side's row has at most 2N non-zeros, whatever the rays) at its peak
+    while built, and per-element and per-source arrays. Calibrated on scripts/bench_scale.py's office
+    (README: estimate against measured peak RSS)."""
+    elements = int(elements)
+    per_side = min(int(settings.rays_per_side) * NONZEROS_PER_RAY, 2 * elements)
+    nnz = 2 * elements * per_side
+    total = (int(pieces) * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO + elements * BYTES_PER_ELEMENT
+             + int(sources) * elements * BYTES_PER_SOURCE_ELEMENT)
     return MEMORY_BASE_GB + total / 1e9
 
 
 def available_memory_gb() -> float | None:
-    """MemAvailable from /proc/meminfo (Linux), in GB; None where the OS does not say."""
+    """Memory the OS can give this process now (GB): Linux's MemAvailable (free memory plus what the page
+    cache can release), Windows' available physical memory, elsewhere the physical memory (an upper
+    bound); None when the OS does not say."""
     try:
-        with open("/proc/meminfo") as f:
+        with open("/proc/meminfo", encoding="ascii") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
                     return int(line.split()[1]) * 1024 / 1e9
     except (OSError, ValueError, IndexError):
+        pass
+    if sys.platform == "win32":
+        import ctypes
+
+        class MemoryStatus(ctypes.Structure):
+            _fields_ = [("length", ctypes.c_ulong), ("load", ctypes.c_ulong), ("total", ctypes.c_ulonglong),
+                        ("available", ctypes.c_ulonglong), ("page_total", ctypes.c_ulonglong),
+                        ("page_available", ctypes.c_ulonglong), ("virtual_total", ctypes.c_ulonglong),
+                        ("virtual_available", ctypes.c_ulonglong), ("extended", ctypes.c_ulonglong)]
+
+        status = MemoryStatus(length=ctypes.sizeof(MemoryStatus))
+        if ctypes.windll.kernel32.GlobalMemoryStatusEx(ctypes.byref(status)):
+            return status.available / 1e9
         return None
-    return None
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 1e9
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 def check_memory(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
-    """Refuse, with one line, a model whose estimated peak exceeds the memory available now (the
-    single place that checks it; the CLI and the add-on get it through RadiosityModel). Arguments in
-    the order of estimated_memory_gb. Returns the estimate in GB."""
-    need = estimated_memory_gb(elements, settings, sources, pieces)
-    free = available_memory_gb()
-    if free is not None and need > free:
+    """Refuse (LimitError, one line naming the settings) a model whose estimated peak exceeds the memory
+    available now: the single place that checks it (the CLI and the add-on get it through RadiosityModel).
+    Arguments in the order of estimated_memory_gb. Returns the estimate in GB."""
+    need, available = estimated_memory_gb(elements, settings, sources, pieces), available_memory_gb()
+    if available is not None and need > available:
         raise LimitError(
-            f"the scene needs about {need:.1f} GB for {elements:,} elements at max_element_size "
-            f"{settings.max_element_size:g} m, but only {free:.1f} GB of memory is available; raise "
-            "max_element_size, lower rays_per_side or close other programs"
+            f"the scene would need about {need:.1f} GB of memory ({elements:,} elements at max_element_size "
+            f"{settings.max_element_size:g} m, {settings.rays_per_side} rays per side), more than the memory "
+            f"available ({available:.1f} GB); raise max_element_size, lower rays_per_side or close other programs"
         )
     return need
 
@@ -132,13 +140,12 @@ class RadiosityModel:
         self.warnings: list[str] = []
         s = self.settings
         t0 = time.perf_counter()
-        estimate = estimate_elements(scene, s.max_element_size) if np.isfinite(s.max_element_size) else 0
-        self._check_limit(estimate, "about ")
+        estimate = estimate_light_mesh(scene, s.max_element_size) if np.isfinite(s.max_element_size) else (0, 0)
+        sources = len(scene.lights) + sum(1 for m in scene.meshes if m.is_emissive)
+        self._check_size(*estimate, sources, "about ")  # before anything is built
         self.elements: Elements = build_elements(scene, s.max_element_size,
                                                  progress=(lambda f: progress("meshing", f)) if progress else None)
-        self._check_limit(self.elements.count, "")
-        sources = len(scene.lights) + sum(1 for m in scene.meshes if m.is_emissive)
-        check_memory(self.elements.count, s, sources, self.elements.piece_count)
+        self._check_size(self.elements.count, self.elements.piece_count, sources, "")  # before ray casting
         if self.elements.dropped_faces:
             self.warnings.append(
                 f"{self.elements.dropped_faces} degenerate faces (zero area or NaN) were ignored"
@@ -206,14 +213,17 @@ class RadiosityModel:
         self._visible = None  # element indices with a visible side, and those sides (element_values)
         self._visible_side = None
 
-    def _check_limit(self, elements: int, about: str) -> None:
+    def _check_size(self, elements: int, pieces: int, sources: int, about: str) -> None:
+        """Refuse a light mesh beyond settings.max_elements or beyond the memory available (one line each)."""
         s = self.settings
         if elements > s.max_elements:
             raise LimitError(
-                f"the scene would need {about}{elements:,} elements (~{estimated_memory_gb(elements, s):.1f} GB) at "
-                f"max_element_size {s.max_element_size:g} m, more than settings.max_elements "
-                f"({s.max_elements:,}); raise max_elements or max_element_size"
+                f"the scene would need {about}{elements:,} elements "
+                f"(~{estimated_memory_gb(elements, s, sources, pieces):.1f} GB) at max_element_size "
+                f"{s.max_element_size:g} m, more than settings.max_elements ({s.max_elements:,}); raise "
+                "max_elements or max_element_size"
             )
+        check_memory(elements, s, sources, pieces)
 
     # ---- per-side arrays ----
     @property
