@@ -252,9 +252,11 @@ def _run(args, progress: Progress) -> int:
             seconds=seconds, baseline=study.baseline.as_dict(), result=res,
             objects=object_table(model, study.final_solution, perception),
             variables=report_module.variable_rows(study.variables),
-            constraints=report_module.goal_rows(study.final.goals),
+            constraints=report_module.goal_rows(study.final.goals, study.uniformity),
+            lights=report_module.light_rows(study.luminaires),
             warnings=list(warnings) + study.warnings,
-            extra={"baseline_constraints": report_module.goal_rows(study.baseline.goals), "seed": problem.seed},
+            extra={"baseline_constraints": report_module.goal_rows(
+                study.baseline.goals, lambda g: study.uniformity(g, study.baseline_solution)), "seed": problem.seed},
         )
         _atomic_write(report_path, lambda tmp: tmp.write_text(report_module.dumps(rep), encoding="utf-8"))
         html_path = report_path.with_suffix(".html")

@@ -105,3 +105,31 @@ def cone_for_cosn(exponent):
     spot_size = 2.0 * float(np.arccos(cos_edge))
     blend = (cos_half_power - cos_edge) / max(1.0 - cos_edge, 1e-9)
     return min(spot_size, np.pi), float(np.clip(blend, 0.0, 1.0))
+
+
+# ------------------------------------------------------------------------------- beam angle ⇄ exponent
+# What a lighting designer reads for a spot is its beam angle: the full angle at which the intensity
+# falls to half its peak. For the paper's cos^n spot, cos^n θ½ = 1/2, so θ½ = arccos(2^(−1/n)) and the
+# beam angle is 2·θ½; conversely n = ln(1/2) / ln(cos θ½).
+
+
+def beam_angle_deg(exponent):
+    """Full beam angle (degrees, intensity at half its peak) of a cos^n spot: 2·arccos(2^(−1/n))."""
+    n = np.asarray(exponent, dtype=np.float64)
+    out = 2.0 * np.degrees(np.arccos(np.power(0.5, 1.0 / n)))
+    return float(out) if out.ndim == 0 else out
+
+
+def exponent_for_beam_angle(beam_deg):
+    """The cos^n exponent of a full beam angle (degrees, 0 < beam < 180): n = ln ½ / ln cos(beam/2)."""
+    beam = np.asarray(beam_deg, dtype=np.float64)
+    out = np.log(0.5) / np.log(np.cos(np.radians(0.5 * beam)))
+    return float(out) if out.ndim == 0 else out
+
+
+def blender_cone_beam_angle_deg(spot_size, spot_blend):
+    """Full beam angle (degrees) of a Blender cone: where Cycles' smoothstep edge is at half its peak
+    (the hard edge, spot_size, when the blend is 0)."""
+    cos_half = np.cos(0.5 * spot_size)
+    cos_t = cos_half + 0.5 * (1.0 - cos_half) * spot_blend
+    return float(2.0 * np.degrees(np.arccos(np.clip(cos_t, -1.0, 1.0))))

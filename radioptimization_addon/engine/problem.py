@@ -38,7 +38,8 @@ OPS = (">=", "<=", "=")
 METHODS = ("lbfgsb", "slsqp", "trust-constr", "paper")
 
 # The one unit table (report v1 spells them in ASCII; ``display_unit`` gives the panel's spelling).
-UNITS = {"radiosity": "W/m^2", "illuminance": "lx", "luminance": "cd/m^2", "brightness": "bril", "power": "W"}
+UNITS = {"radiosity": "W/m^2", "illuminance": "lx", "luminance": "cd/m^2", "brightness": "bril", "power": "W",
+         "luminous_flux": "lm", "angle": "deg"}
 # Units of the free variables' values as reported (an emissive mesh's power is its emission strength).
 VARIABLE_UNITS = {"power": "W", "reflectance": "", "direction": "deg", "exponent": ""}
 

@@ -25,6 +25,8 @@ class VariableResult:
     max: float | None
     unit: str = ""
     scale: float = 1.0
+    lumens_per_unit: float | None = None  # power variables: luminous flux (lm) per unit of the value
+    cosn_spot: bool = False  # a power that is a cos^n spot's flux Φ (reported in lm, design.md §3)
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,27 @@ class LightSetting:
     spot_size: float | None = None
     spot_blend: float | None = None
     converted: bool = False  # a Blender-cone spot that became a cos^n spot
+
+
+@dataclass(frozen=True)
+class Luminaire:
+    """One row of the luminaire schedule (report ``lights[]``, design.md §3): what to set in Blender (the
+    light's Power, W, or an emissive mesh's emission strength) and what a lighting designer reads (the
+    luminous flux in lm; for a spot the beam angle, the full angle where the intensity falls to half
+    its peak)."""
+
+    object: str
+    type: str  # 'point', 'spot', 'area' or 'emissive mesh'
+    blender_power_W: float | None
+    flux_lm: float
+    beam_angle_deg: float | None = None
+    exponent: float | None = None  # cos^n spots
+    emission_strength: float | None = None  # emissive meshes
+
+    def as_dict(self) -> dict:
+        return {"object": self.object, "type": self.type, "blender_power_W": self.blender_power_W,
+                "flux_lm": self.flux_lm, "beam_angle_deg": self.beam_angle_deg, "exponent": self.exponent,
+                "emission_strength": self.emission_strength}
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import light_units
 from .errors import InputError
 from .goals import BoundGoal
 from .objectives import Measures, Objective, TermLibrary
 from .optimize import BoundProblem, OptimizationResult, build_problem, optimize
 from .perception import Perception
+from .photometry import LUMINOUS_EFFICACY, illuminance_lx
 from .problem import DesignProblem, ObjectiveTerm, check_scene
 from .radiosity import RadiosityModel, Solution
-from .results import GoalResult, VariableResult
+from .results import GoalResult, Luminaire, VariableResult
 
 
 @dataclass
@@ -52,6 +54,17 @@ class Study:
     @property
     def variables(self) -> list[VariableResult]:
         return [] if self.result is None else list(self.result.variables)
+
+    def uniformity(self, goal, solution=None) -> float | None:
+        """U0 = min/avg illuminance over an illuminance goal's surfaces (None for other quantities)."""
+        if goal.quantity != "illuminance":
+            return None
+        return illuminance_uniformity(self.model, self.final_solution if solution is None else solution, goal.objects)
+
+    @property
+    def luminaires(self) -> list[Luminaire]:
+        """The luminaire schedule of the result state (the baseline's for a solve-only study)."""
+        return luminaire_schedule(self.model, None if self.result is None else self.result.state)
 
 
 def measures(model: RadiosityModel, solution: Solution, perception: Perception) -> Measures:
@@ -192,3 +205,46 @@ def object_table(model: RadiosityModel, solution: Solution, perception: Percepti
         row["brightness_avg_bril"] = float(bright[mask] @ el.area[mask] / stats.area_m2)
         out[name] = row
     return out
+
+
+SOURCE_TYPES = {"point": "point", "spot": "spot", "spot_blender": "spot", "area": "area", "emissive": "emissive mesh"}
+
+
+def luminaire_schedule(model: RadiosityModel, state=None) -> list[Luminaire]:
+    """Report v1 ``lights``: per light source of the model, in the lighting ``state`` (an optimization's
+    ``LightingState``; default the scene's own), what to set in Blender and what a lighting designer
+    reads: Blender Power (W; a cos^n spot's is 2(n+1)Φ, light_units.cosn_blender_power), luminous flux
+    683·Y·Φ (lm), and a spot's beam angle (full angle at half the peak intensity)."""
+    out = []
+    for k, src in enumerate(model.sources):
+        strength = float(src.strength if state is None else state.strengths[k])
+        per_strength = float(src.flux_per_strength if state is None else state.flux_per_strength[k])
+        flux_lm = LUMINOUS_EFFICACY * strength * per_strength
+        kind = SOURCE_TYPES.get(src.kind, src.kind)
+        cosn = src.kind == "spot" or (state is not None and k in state.spot_exponent)
+        if src.kind == "emissive":
+            out.append(Luminaire(src.name, kind, None, flux_lm, emission_strength=strength))
+        elif cosn:
+            n = float(src.exponent if state is None else state.spot_exponent.get(k, src.exponent))
+            out.append(Luminaire(src.name, kind, float(light_units.cosn_blender_power(strength, n)), flux_lm,
+                                 light_units.beam_angle_deg(n), exponent=n))
+        elif src.kind == "spot_blender":
+            beam = light_units.blender_cone_beam_angle_deg(src.extra["spot_size"], src.extra["spot_blend"])
+            out.append(Luminaire(src.name, kind, strength, flux_lm, beam))
+        else:
+            out.append(Luminaire(src.name, kind, strength, flux_lm))
+    return out
+
+
+def illuminance_uniformity(model: RadiosityModel, solution: Solution, objects) -> float | None:
+    """U0 (EN 12464-1) = smallest element illuminance / area-weighted average, over the named objects'
+    elements; None when they have no area or no light."""
+    el = model.elements
+    ids = [i for i, name in enumerate(el.object_names) if name in set(objects)]
+    mask = np.isin(el.object_id, ids)
+    area = el.area[mask]
+    if not mask.any() or area.sum() <= 0:
+        return None
+    lux = illuminance_lx(model.element_values(solution.irradiance)[mask])
+    avg = float(area @ lux / area.sum())
+    return float(lux.min() / avg) if avg > 0 else None

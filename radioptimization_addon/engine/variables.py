@@ -45,7 +45,7 @@ import numpy as np
 
 from . import light_units
 from .errors import InputError
-from .photometry import luminance
+from .photometry import LUMINOUS_EFFICACY, luminance
 from .problem import (
     DIRECTION_DEFAULT_DEG,
     EXPONENT_DEFAULT_MAX,
@@ -465,9 +465,15 @@ class VariableSet:
             scale = 1.0
             if var.variable == "reflectance":
                 scale = value / var.before if var.before else 0.0
-            emissive = var.variable == "power" and self.model.sources[var.source].kind == "emissive"
-            unit = "" if emissive else VARIABLE_UNITS[var.variable]
-            out.append(VariableResult(var.object, var.variable, value, var.before, var.lower, var.upper, unit, scale))
+            lumens, cosn = None, False
+            unit = VARIABLE_UNITS[var.variable]
+            if var.variable == "power":
+                k = var.source
+                unit = "" if self.model.sources[k].kind == "emissive" else unit
+                lumens = LUMINOUS_EFFICACY * float(self.base_flux_per_strength[k])
+                cosn = k in self.spots
+            out.append(VariableResult(var.object, var.variable, value, var.before, var.lower, var.upper, unit, scale,
+                                      lumens, cosn))
         return out
 
     def light_settings(self, x: np.ndarray) -> list[LightSetting]:
