@@ -21,6 +21,7 @@ from radioptimization_addon.blender import (
     live_preview,  # noqa: E402
     stats,  # noqa: E402
 )
+from radioptimization_addon.blender import job as job_module  # noqa: E402
 from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
 from radioptimization_addon.blender.session import SESSION  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
@@ -103,34 +104,46 @@ def test_viewport_switches_to_attribute_colors(addon):
     assert all(s.shading.type == "SOLID" and s.shading.color_type == attribute for s in spaces)
 
 
-def test_modifier_changing_corners_uses_a_result_mesh(addon):
+def test_result_meshes_only_when_asked_hidden_and_one_line(addon):
+    """An object whose modifiers change its corners cannot take the colours on its own mesh: without
+    Result Meshes nothing is built and one summary line says so; asked for, every object gets one, in a
+    collection hidden in the viewport and from rendering, and the report is one line."""
     scene = addon
     objs = scenes.build_room(cuts=2)
     cb.add_light("Lamp", "POINT", (1.5, 1.5, 1.8), 300.0)
+    for name in ("Desk", "Floor"):
+        mod = objs[name].modifiers.new("Subdivide", "SUBSURF")
+        mod.levels = 1
+        mod.subdivision_type = "SIMPLE"
     desk = objs["Desk"]
-    mod = desk.modifiers.new("Subdivide", "SUBSURF")
-    mod.levels = 1
-    mod.subdivision_type = "SIMPLE"
     corners = len(desk.data.loops)
 
-    assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
+    job = job_module.gather(bpy.context)
+    model, _ = job_module.build_model(job)
+    notes = color_attributes.write_radiosity(model, model.solve(), result_meshes=False)
+    assert len(notes) == 1 and "2 object(s)" in notes[0] and "'Desk'" in notes[0] and "'Floor'" in notes[0]
+    assert color_attributes.result_objects() == []  # not asked for: none
     assert desk.data.color_attributes.get("Radiosity") is None  # not written: corners do not match
     assert len(desk.data.loops) == corners
+    assert objs["North"].data.color_attributes.get("Radiosity") is not None
+
+    # Asking for result meshes gives one per object, hidden by default; a second baseline ignores them.
+    scene.radiopt.show_results_collection = True
+    assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
+    n_elements = scene.radiopt.status.elements
     results = color_attributes.result_objects()
-    assert [o[color_attributes.RESULT_TAG] for o in results] == ["Desk"]
-    res = results[0]
-    assert res.users_collection[0].name == color_attributes.RESULTS_COLLECTION
+    assert sorted(o[color_attributes.RESULT_TAG] for o in results) == sorted(objs)
+    res = next(o for o in results if o[color_attributes.RESULT_TAG] == "Desk")
+    col = res.users_collection[0]
+    assert col.name == color_attributes.RESULTS_COLLECTION and col.hide_render
+    assert bpy.context.view_layer.layer_collection.children[col.name].hide_viewport
     assert res.hide_render and not res.radiopt.include
     colors = color_attributes.read_corner_colors(res.data)
     assert colors is not None and np.all(colors >= 0) and colors.max() > 0
-    assert objs["Floor"].data.color_attributes.get("Radiosity") is not None
-
-    # Asking for result meshes gives one per object; a second baseline ignores them (no feedback).
-    scene.radiopt.show_results_collection = True
-    n_elements = scene.radiopt.status.elements
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
-    assert sorted(o[color_attributes.RESULT_TAG] for o in color_attributes.result_objects()) == sorted(objs)
     assert scene.radiopt.status.elements == n_elements
+    notes = color_attributes.write_radiosity(model, model.solve(), result_meshes=True)
+    assert len(notes) == 1 and color_attributes.RESULTS_COLLECTION in notes[0]
 
 
 def test_live_preview_follows_light_power(addon):

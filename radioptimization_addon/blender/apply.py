@@ -88,7 +88,8 @@ def stored_plan(bscene) -> DesignPlan:
 
 def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
     """Write the design into the scene, recording the replaced values (one Recorder, so Apply after Apply
-    still reverts to the original). Returns (notes, number of objects changed)."""
+    still reverts to the original). Returns (notes, number of light sources and reflectors changed:
+    what was not applied is in the notes, not in the count)."""
     from . import spot_writeback
 
     notes: list[str] = []
@@ -117,7 +118,8 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
         elif light.kind == "emissive":
             before = planned.before or 0.0
             ratio = light.strength / before if before else 0.0
-            apply_emission(obj, ratio, rec, notes, value=None if before else light.strength)
+            if not apply_emission(obj, ratio, rec, notes, value=None if before else light.strength):
+                continue
         else:
             if obj.type != "LIGHT":
                 notes.append(f"'{name}' is no longer a light; its result is not applied")
@@ -129,8 +131,8 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
         if obj is None:
             notes.append(f"'{refl.object}' no longer exists; its reflectance is not applied")
             continue
-        apply_reflectance(obj, refl.scale, rec, notes)
-        count += 1
+        if apply_reflectance(obj, refl.scale, rec, notes):
+            count += 1
     save_backup(bscene, rec.steps)
     return notes, count
 
@@ -348,8 +350,30 @@ def _escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
-def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> None:
-    """Scale every base colour of the object's (single-user) materials by ``ratio``, keeping the hue."""
+def reflectance_blocker(obj) -> str | None:
+    """Why a free reflectance of ``obj`` could not be applied, or None: Apply scales base colours that are
+    values (or an RGB node); a base colour that comes from a texture or another node is refused when the
+    role is set rather than optimized and then left out (the choice documented in the README)."""
+    for slot in obj.material_slots:
+        mat = slot.material
+        if mat is None:
+            continue
+        for _node, socket in _color_sockets(mat):
+            if socket.is_linked:
+                src = socket.links[0].from_node
+                if src.bl_idname != "ShaderNodeRGB":
+                    return (f"the base colour of material '{mat.name}' comes from '{src.name}' "
+                            f"({src.bl_label or src.bl_idname}), which Apply cannot scale")
+    return None
+
+
+def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> bool:
+    """Scale every base colour of the object's (single-user) materials by ``ratio``, keeping the hue.
+    Returns whether it changed anything."""
+    blocker = reflectance_blocker(obj)
+    if blocker is not None:
+        notes.append(f"'{obj.name}': {blocker}; its reflectance is not applied")
+        return False
     mats = single_user_materials(obj, rec)
     if not mats:
         mats = [_default_material(obj, rec)]
@@ -379,9 +403,10 @@ def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> Non
                 notes.append(f"material '{mat.name}': base colour clamped to {MAX_CHANNEL}")
             new[:3] = np.clip(scaled, 0.0, MAX_CHANNEL)
             rec.set(mat, path, new.tolist())
+    return True
 
 
-def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: float | None = None) -> None:
+def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: float | None = None) -> bool:
     """Scale the emission strength of the object's (single-user) emissive materials by ``ratio``
     (or set it to ``value`` when the strength was 0 before)."""
     done = False
@@ -401,6 +426,7 @@ def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: fl
             done = True
     if not done:
         notes.append(f"'{obj.name}': no emission strength input found; its power is not applied")
+    return done
 
 
 # -------------------------------------------------------------------------------------------- lights

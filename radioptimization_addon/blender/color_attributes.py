@@ -53,45 +53,56 @@ def read_corner_colors(mesh) -> np.ndarray | None:
 def attribute_targets(names: Iterable[str], corner_counts: dict[str, int]) -> tuple[dict, list[str], list[str]]:
     """Which engine objects get the attribute on their own mesh.
 
-    Returns ({name: mesh} written in place, [names that need a result mesh], [one-line notes]). The
-    own mesh is used only when it is a mesh whose corner count equals the evaluated one (modifiers
-    that change topology would misplace the colours) and no other object shares it.
+    Returns ({name: mesh} written in place, [names whose own mesh cannot take it], [one summary line,
+    or none]). The own mesh is used only when it is a mesh whose corner count equals the evaluated one
+    (modifiers that change topology would misplace the colours) and no other object shares it.
     """
-    targets, fallback, notes = {}, [], []
+    targets, fallback = {}, []
+    why: dict[str, list[str]] = {}
     for name in names:
         obj = bpy.data.objects.get(name)
         if obj is None:
             fallback.append(name)  # an instance ("Chair [2]") or a realized object: result mesh only
             continue
-        if obj.type != "MESH":
+        mesh = obj.data if obj.type == "MESH" else None
+        reason = None
+        if mesh is None:
+            reason = "not mesh objects"
+        elif len(mesh.loops) != corner_counts[name]:
+            reason = "modifiers change their corners"
+        elif mesh.users > 1 and any(o.data == mesh and o.name != name for o in bpy.data.objects):
+            reason = "they share their mesh"
+        if reason is not None:
             fallback.append(name)
-            notes.append(f"'{name}' is a {obj.type.lower()} object: its colours go to a result mesh")
-            continue
-        mesh = obj.data
-        if len(mesh.loops) != corner_counts[name]:
-            fallback.append(name)
-            notes.append(f"'{name}': modifiers change its corners ({len(mesh.loops)} -> {corner_counts[name]}); "
-                         "its colours go to a result mesh")
-            continue
-        if mesh.users > 1 and any(o.data == mesh and o.name != name for o in bpy.data.objects):
-            fallback.append(name)
-            notes.append(f"'{name}' shares its mesh '{mesh.name}' with other objects: its colours go to a "
-                         "result mesh")
+            why.setdefault(reason, []).append(name)
             continue
         targets[name] = mesh
+    notes = []
+    if why:
+        parts = "; ".join(f"{reason}: {_names(found)}" for reason, found in why.items())
+        notes.append(f"{sum(map(len, why.values()))} object(s) keep no Radiosity colours on their own mesh "
+                     f"({parts}); turn on Result Meshes to see their colours")
     return targets, fallback, notes
 
 
+def _names(names: list[str], limit: int = 4) -> str:
+    shown = ", ".join(f"'{n}'" for n in names[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
 def write_radiosity(model, solution, result_meshes: bool = False, corner=None) -> list[str]:
-    """Write ``model.corner_radiance(solution)`` to every object's ``Radiosity`` attribute; objects
-    whose own mesh cannot take it (and all objects when ``result_meshes``) get an element-resolution
-    result mesh. Returns notes for the user. The original geometry is never changed."""
+    """Write ``model.corner_radiance(solution)`` to every object's ``Radiosity`` attribute. Only when
+    ``result_meshes`` is asked, every object also gets an element-resolution result mesh, in a collection
+    hidden in the viewport by default (``write_result_meshes``). Returns at most one summary line for
+    the user. The original geometry is never changed."""
     corner = model.corner_radiance(solution) if corner is None else corner
-    targets, fallback, notes = attribute_targets(corner, {k: len(v) for k, v in corner.items()})
+    targets, _fallback, notes = attribute_targets(corner, {k: len(v) for k, v in corner.items()})
     for name, mesh in targets.items():
         write_corner_colors(mesh, corner[name])
-    wanted = set(corner) if result_meshes else set(fallback)
-    write_result_meshes(model, solution, wanted)
+    write_result_meshes(model, solution, set(corner) if result_meshes else set())
+    if result_meshes:
+        notes = [f"Result meshes of {len(corner)} object(s) in the collection '{RESULTS_COLLECTION}' "
+                 "(hidden in the viewport: show it in the Outliner)"]
     return notes
 
 
@@ -105,11 +116,21 @@ def clear_radiosity(objects: Iterable | None = None) -> None:
 
 
 def _results_collection(bscene, create: bool):
+    """The results collection; a new one is hidden from rendering and, in every view layer, hidden in
+    the viewport (the result meshes lie on top of the originals), so the user shows it when wanted."""
     col = bpy.data.collections.get(RESULTS_COLLECTION)
-    if col is None and create:
+    new = col is None and create
+    if new:
         col = bpy.data.collections.new(RESULTS_COLLECTION)
+        col.hide_render = True
     if col is not None and create and col.name not in bscene.collection.children:
         bscene.collection.children.link(col)
+        new = True
+    if new:
+        for layer in bscene.view_layers:
+            child = layer.layer_collection.children.get(col.name)
+            if child is not None:
+                child.hide_viewport = True
     return col
 
 

@@ -31,7 +31,7 @@ from . import apply as apply_module
 from . import color_attributes
 from . import job as job_module
 from .extract import extract_scene
-from .problem_properties import problem_from_scene
+from .problem_properties import check_applicable, object_settings_to_scene, problem_from_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -124,16 +124,30 @@ def ensure_registered() -> None:
         register()
 
 
-def _problem_for(bscene, engine_scene, spec_path: str | None) -> DesignProblem:
+def _spec_over_objects(bscene, spec_path: str | None) -> DesignProblem | None:
+    """The spec file's problem, its objects' Include and Surface Class written into the opened scene
+    before extraction (the input file itself is never saved)."""
+    if spec_path is None:
+        return None
+    override = spec_module.load_spec(spec_path)
+    try:
+        object_settings_to_scene(bscene, override.objects)
+    except InputError as exc:
+        raise InputError(f"{Path(spec_path).name}: {exc}") from None
+    return override
+
+
+def _problem_for(bscene, engine_scene, spec_path: str | None, override: DesignProblem | None = None) -> DesignProblem:
     try:
         base, _ = problem_from_scene(bscene, engine_scene)
     except InputError as exc:
         raise InputError(f"the .blend's Radioptimization settings: {exc}") from None
     if spec_path is None:
         return base
-    override = spec_module.load_spec(spec_path)
+    override = spec_module.load_spec(spec_path) if override is None else override
     try:  # paths in messages refer to the spec file's own lists
         check_scene(override, engine_scene)
+        check_applicable(override)
     except InputError as exc:
         raise InputError(f"{Path(spec_path).name}: {exc}") from None
     return override.merged_over(base)
@@ -192,6 +206,7 @@ def _run(args, progress: Progress) -> int:
 
     ensure_registered()
     bscene = bpy.context.scene
+    override = _spec_over_objects(bscene, args.spec)
     t0 = time.perf_counter()
     engine_scene, warnings = extract_scene(bpy.context)
     t_extract = time.perf_counter() - t0
@@ -199,7 +214,7 @@ def _run(args, progress: Progress) -> int:
         progress.line(f"warning: {w}")
     if not engine_scene.meshes:
         raise InputError(f"{input_path.name}: the scene has no renderable mesh objects")
-    problem = _problem_for(bscene, engine_scene, args.spec)
+    problem = _problem_for(bscene, engine_scene, args.spec, override)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
 
     study = run_study(engine_scene, problem, progress=progress.stage, on_iteration=progress.iteration,

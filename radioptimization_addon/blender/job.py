@@ -21,7 +21,7 @@ from ..engine.problem import DesignProblem, check_scene
 from ..engine.radiosity import RadiosityModel, Settings
 from . import preferences
 from .extract import COSN_PROPERTY, emission_strength_input, extract_scene
-from .problem_properties import problem_from_scene
+from .problem_properties import panel_words, problem_from_scene
 from .session import SESSION, CachedModel, scene_key
 
 
@@ -36,6 +36,10 @@ class Job:
     warnings: list[str] = field(default_factory=list)
     goal_rows: list[int] = field(default_factory=list)  # panel row of each of the problem's goals
     raw_strengths: dict = field(default_factory=dict)  # source name -> what Blender shows (live preview)
+
+    def panel_words(self, text: str) -> str:
+        """A message of the problem or the engine (JSON paths) in the panel's words (object, role, field)."""
+        return panel_words(text, self.problem.free, self.goal_rows, self.problem.terms)
 
 
 def gather(context, optimize: bool = False) -> Job:
@@ -70,7 +74,7 @@ def gather(context, optimize: bool = False) -> Job:
     try:
         check_scene(problem, scene)
     except InputError as exc:
-        raise InputError(f"Invalid setup: {exc}") from None
+        raise InputError(f"Invalid setup: {panel_words(str(exc), problem.free, rows, problem.terms)}") from None
     return Job(bscene.name, scene, settings, problem, list(warnings), rows, raw_strengths(bscene, scene))
 
 

@@ -121,7 +121,7 @@ def _finish_baseline(op, context, job, out) -> None:
         " (model reused)" if out["reused"] else "")
     if props.use_attribute_colors:
         color_attributes.show_attribute_colors()
-    _report_lines(op, "WARNING", job.warnings + model.warnings)
+    _report_lines(op, "WARNING", [job.panel_words(w) for w in job.warnings + model.warnings])
     _report_lines(op, "INFO", notes)
     op.report({"INFO"}, st.message)
 
@@ -256,6 +256,7 @@ class _JobOperator:
     def _end(self, context, msg):
         if msg.kind == "error":
             if msg.data.get("user"):
+                msg.data["message"] = self._job.panel_words(msg.data["message"])
                 self.report({"ERROR"}, msg.data["message"])
             else:
                 print(msg.data.get("traceback", ""))
@@ -374,10 +375,10 @@ def finish_optimization(op, context, job, out) -> None:
         entry.stale = True
     if props.use_attribute_colors:
         color_attributes.show_attribute_colors()
-    _report_lines(op, "WARNING", job.warnings + model.warnings + list(result.warnings))
+    _report_lines(op, "WARNING", [job.panel_words(w) for w in job.warnings + model.warnings + list(result.warnings)])
     _report_lines(op, "INFO", notes)
     if result.unmet_goals:
-        _report_lines(op, "WARNING", [f"Goal not met: {line}" for line in result.unmet_goals])
+        _report_lines(op, "WARNING", [f"Goal not met: {job.panel_words(line)}" for line in result.unmet_goals])
     op.report({"INFO"}, st.message + ". Apply writes the design into the scene.")
 
 
@@ -423,7 +424,8 @@ class RADIOPT_OT_apply(bpy.types.Operator):
             return {"CANCELLED"}
         notes, count = apply_module.apply_plan(bscene, apply_module.stored_plan(bscene))
         _report_lines(self, "WARNING", notes)
-        bscene.radiopt.status.message = f"Applied {count} variable(s); Revert restores the previous values"
+        bscene.radiopt.status.message = (f"Applied the design to {count} object(s); Revert restores the previous "
+                                         "values" if count else "Nothing was applied (see the warnings)")
         self.report({"INFO"}, bscene.radiopt.status.message)
         return {"FINISHED"}
 

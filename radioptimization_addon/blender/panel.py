@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import bpy
 
+from ..engine import light_units
+from ..engine.photometry import LUMINOUS_EFFICACY
 from ..engine.problem import display_unit
+from .apply import reflectance_blocker
 from .extract import emission_strength_input
-from .properties import TERMS
+from .properties import TERMS, light_exponent, lumens_per_unit, spot_is_cosn
 from .session import SESSION
 
 CATEGORY = "Radioptimization"
@@ -30,7 +33,45 @@ class RADIOPT_UL_goals(bpy.types.UIList):
         op = {">=": "≥", "<=": "≤", "=": "="}[item.op]
         row.label(text=f"{item.stat} {item.quantity} {op} {item.value:g} {item.unit} — {who}")
         if item.has_result:
-            row.label(text=f"{item.achieved:.4g}", icon="CHECKMARK" if item.satisfied else "ERROR")
+            row.label(text=f"{item.achieved:.4g} {item.unit}", icon="CHECKMARK" if item.satisfied else "ERROR")
+
+
+def _cached_flux_per_strength(obj) -> float | None:
+    """An emissive mesh's flux per unit strength from the last solved model (None before a baseline)."""
+    entry = SESSION.cached(bpy.context.scene)
+    if entry is None:
+        return None
+    return next((src.flux_per_strength for src in entry.model.sources if src.name == obj.name), None)
+
+
+def _power_bounds(col, obj, what: str) -> None:
+    """Power bounds in the quantity the light shows (Blender Power W, or emission strength) and, beside
+    them, the luminous flux they mean."""
+    p = obj.radiopt
+    unit = " (W)" if obj.type == "LIGHT" else ""
+    sub = col.column(align=True)
+    sub.prop(p, "power_min", text=f"{what} Min{unit}")
+    sub.prop(p, "power_max", text=f"Max{unit}")
+    per = lumens_per_unit(obj, None if obj.type == "LIGHT" else _cached_flux_per_strength(obj))
+    if per is not None:
+        sub.label(text=f"= {p.power_min * per:,.0f} – {p.power_max * per:,.0f} lm")
+
+
+def _cosn_flux_bounds(col, obj) -> None:
+    """A cos^n spot's power variable is its flux: bounds in lumens, and the Blender Power they mean at
+    the spot's beam (P = 2(n+1)Φ)."""
+    p = obj.radiopt
+    sub = col.column(align=True)
+    sub.prop(p, "flux_min_lm", text="Flux Min (lm)")
+    sub.prop(p, "flux_max_lm", text="Max (lm)")
+    if p.spot_free_exponent:
+        lo = light_units.cosn_blender_power(p.power_min, p.exponent_min)
+        hi = light_units.cosn_blender_power(p.power_max, p.exponent_max)
+        sub.label(text=f"Blender Power {lo:.4g} – {hi:.4g} W (depends on the beam)")
+    else:
+        n = light_exponent(obj)
+        sub.label(text=f"Blender Power {light_units.cosn_blender_power(p.power_min, n):.4g} – "
+                       f"{light_units.cosn_blender_power(p.power_max, n):.4g} W")
 
 
 class RADIOPT_PT_main(_Panel, bpy.types.Panel):
@@ -75,7 +116,8 @@ class RADIOPT_PT_status(_Panel, bpy.types.Panel):
             box.label(text=st.message)
         col = box.column(align=True)
         col.label(text=f"Iteration {st.iteration}   Objective {st.objective:.5g}")
-        col.label(text=f"Total power {st.total_power:.4g} W   Elements {st.elements:,}")
+        col.label(text=f"Total power {st.total_power:.4g} W ({LUMINOUS_EFFICACY * st.total_power:,.0f} lm)   "
+                       f"Elements {st.elements:,}")
         for i, goal in enumerate(props.goals):
             if not goal.enabled or not goal.has_result:
                 continue
@@ -113,27 +155,30 @@ class RADIOPT_PT_object(_Panel, bpy.types.Panel):
                 if socket is not None and not socket.is_linked:
                     col.prop(socket, "default_value", text=f"Strength ({slot.material.name})")
         if p.role == "EMITTER":
-            sub = col.column(align=True)
-            sub.prop(p, "power_min", text="Power Min")
-            sub.prop(p, "power_max", text="Max")
+            _power_bounds(col, obj, "Strength" if obj.type != "LIGHT" else "Power")
         elif p.role == "REFLECTOR":
             sub = col.column(align=True)
             sub.prop(p, "reflectance_min", text="Reflectance Min")
             sub.prop(p, "reflectance_max", text="Max")
+            blocker = reflectance_blocker(obj) if obj.type == "MESH" else None
+            if blocker is not None:
+                col.label(text="Cannot be applied: " + blocker, icon="ERROR")
         elif p.role == "SPOT":
             col.prop(p, "spot_free_power")
             if p.spot_free_power:
-                # With a free aim or beam the spot becomes the paper's cos^n spot: its power is its flux.
-                what = "Flux" if (p.spot_free_direction or p.spot_free_exponent) else "Power"
-                sub = col.column(align=True)
-                sub.prop(p, "power_min", text=f"{what} Min")
-                sub.prop(p, "power_max", text="Max")
+                if spot_is_cosn(p):
+                    _cosn_flux_bounds(col, obj)
+                else:
+                    _power_bounds(col, obj, "Power")
             col.prop(p, "spot_free_direction")
             col.prop(p, "spot_free_exponent")
             if p.spot_free_exponent:
                 sub = col.column(align=True)
-                sub.prop(p, "exponent_min", text="Exponent Min")
-                sub.prop(p, "exponent_max", text="Max")
+                sub.prop(p, "beam_angle_min", text="Beam Angle Min (°)")
+                sub.prop(p, "beam_angle_max", text="Max (°)")
+                sub.label(text=f"cos^n exponent {p.exponent_max:.3g} – {p.exponent_min:.3g}")
+            elif spot_is_cosn(p):
+                col.label(text=f"Beam {light_units.beam_angle_deg(light_exponent(obj)):.1f}° (half peak)")
         if obj.type != "LIGHT":
             col.prop(p, "surface_class")
         if p.has_stats:

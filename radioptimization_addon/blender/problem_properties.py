@@ -15,6 +15,8 @@ element size is in scene units (the problem's in metres).
 
 from __future__ import annotations
 
+import re
+
 import bpy
 import numpy as np
 
@@ -28,11 +30,14 @@ from ..engine.problem import (
     DesignProblem,
     FreeVariable,
     ObjectiveTerm,
+    ObjectSetting,
     OptimizerOptions,
     bounds_ordered,
     checked_settings,
 )
+from .apply import reflectance_blocker
 from .extract import MESH_LIKE
+from .properties import spot_is_cosn
 
 ROLE_LABELS = {"EMITTER": "Free Emitter", "REFLECTOR": "Free Reflector", "SPOT": "Spotlight"}
 
@@ -66,7 +71,66 @@ def _at_most(value: float, limit: float) -> float:
 
 
 def _free(name: str, variable: str, lo=None, hi=None, index: int = 0) -> FreeVariable:
-    return FreeVariable.checked(name, variable, lo, hi, path=f"free[{index}]")
+    try:
+        return FreeVariable.checked(name, variable, lo, hi, path=f"free[{index}]")
+    except InputError as exc:  # the problem names the JSON path; the panel names the object and field
+        raise InputError(panel_words(str(exc), [FreeVariable(name, variable)] * (index + 1))) from None
+
+
+# ------------------------------------------------------------------------------- messages in panel words
+
+# The panel's name of a free variable's bound (the JSON key ``min``/``max``); an exponent's max is the
+# narrowest beam angle.
+_FIELD_WORDS = {
+    ("power", "min"): "Power Min", ("power", "max"): "Power Max",
+    ("reflectance", "min"): "Reflectance Min", ("reflectance", "max"): "Reflectance Max",
+    ("exponent", "min"): "Beam Angle Max", ("exponent", "max"): "Beam Angle Min",
+    ("direction", "max"): "largest turn", ("direction", "min"): "direction",
+}
+_SETTING_WORDS = {"max_element_size": "Max Element Size", "rays_per_side": "Rays per Side", "seed": "Seed",
+                  "method": "Method", "max_iterations": "Max Iterations", "multi_start": "Starts",
+                  "normalize_terms": "Relative Weights", "max_elements": "Element Limit (preferences)",
+                  "threads": "Threads (preferences)"}
+_PATH = re.compile(r"\b(free|constraints|goals)\[(\d+)\](?:\.(\w+))?|\b(settings|optimizer)\.(\w+)")
+
+
+def _role_of(name: str, variable: str) -> str:
+    obj = bpy.data.objects.get(name)
+    role = ROLE_LABELS.get(obj.radiopt.role) if obj is not None else None
+    return role or {"reflectance": "Free Reflector", "direction": "Spotlight", "exponent": "Spotlight"}.get(
+        variable, "Free Emitter")
+
+
+def panel_words(text: str, free, goal_rows=None, terms=()) -> str:
+    """A message of the design problem (JSON paths: ``free[6].max``, ``constraints[0].value``,
+    ``goals[1].weight``, ``settings.seed``) in the panel's words: the object, its role and the field
+    ("'Wall_North' (Free Reflector, Reflectance Max)"), "Goal 2", "Objective term 'clear'", "Settings:
+    Seed". ``free``: the problem's free variables; ``goal_rows``: the panel row of each goal."""
+    def word(m):
+        kind, index, key, section, setting = m.groups()
+        if section:
+            return f"Settings: {_SETTING_WORDS.get(setting, setting)}"
+        i = int(index)
+        if kind == "free" and i < len(free):
+            f = free[i]
+            field = _FIELD_WORDS.get((f.variable, key), key)
+            if f.variable == "power" and key in ("min", "max"):
+                obj = bpy.data.objects.get(f.object)
+                if obj is not None and obj.type != "LIGHT":
+                    field = f"Strength {key.capitalize()}"
+                elif obj is not None and spot_is_cosn(obj.radiopt):
+                    field = f"Flux {key.capitalize()}"
+            role = _role_of(f.object, f.variable)
+            return f"'{f.object}' ({role}{', ' + field if field else ''})"
+        if kind == "constraints":
+            row = goal_rows[i] if goal_rows is not None and i < len(goal_rows) else i
+            return f"Goal {row + 1}" + (f" ({key.capitalize()})" if key else "")
+        if kind == "goals":
+            term = terms[i].term if i < len(terms) else str(i)
+            return f"Objective term '{term}'" + (f" ({key})" if key else "")
+        return m.group(0)
+
+    return _PATH.sub(word, text)
 
 
 def free_variables(bscene, engine_scene) -> list[FreeVariable]:
@@ -107,6 +171,10 @@ def free_variables(bscene, engine_scene) -> list[FreeVariable]:
                 raise InputError(f"'{obj.name}' is a {_kind(obj)}: a Free Reflector must be a mesh object")
             if obj.name not in meshes:
                 raise InputError(f"'{obj.name}' is a Free Reflector but is not part of the scene (hidden from render?)")
+            blocker = reflectance_blocker(obj)
+            if blocker is not None:
+                raise InputError(f"'{obj.name}' is a Free Reflector but {blocker}: use a plain base colour (or an "
+                                 "RGB node), or set its role to None")
             lo, hi = (_at_most(v, REFLECTANCE_MAX) for v in (p.reflectance_min, p.reflectance_max))
             _bounds(obj.name, "reflectance", lo, hi)
             add(obj.name, "reflectance", lo, hi)
@@ -162,6 +230,17 @@ def objective_terms(bscene) -> list[ObjectiveTerm]:
     return out
 
 
+def object_settings(bscene) -> list[ObjectSetting]:
+    """Include and Surface Class of every object whose settings are not the defaults (by name)."""
+    out = []
+    for obj in sorted(bscene.objects, key=lambda o: o.name):
+        p = obj.radiopt
+        setting = ObjectSetting(obj.name, bool(p.include), p.surface_class.lower())
+        if not setting.is_default:
+            out.append(setting)
+    return out
+
+
 def problem_from_scene(bscene, engine_scene) -> tuple[DesignProblem, list[int]]:
     """The design problem the scene's properties describe, and the panel row of each of its goals."""
     props = bscene.radiopt
@@ -177,16 +256,44 @@ def problem_from_scene(bscene, engine_scene) -> tuple[DesignProblem, list[int]]:
                                    "seed": int(props.seed)}),
         optimizer=OptimizerOptions.checked(options),
         optimizer_given=frozenset(options),
+        objects=tuple(object_settings(bscene)),
     )
     return problem, rows
+
+
+def check_applicable(problem: DesignProblem, where: str = "free") -> None:
+    """Every free reflectance of ``problem`` can be applied (its base colours are values, not textures);
+    for a spec file's variables, named by JSON path."""
+    for i, f in enumerate(problem.free):
+        obj = bpy.data.objects.get(f.object)
+        if f.variable == "reflectance" and obj is not None and (blocker := reflectance_blocker(obj)) is not None:
+            raise InputError(f"{where}[{i}]: '{f.object}': {blocker}; a free reflectance needs plain base colours")
 
 
 # ------------------------------------------------------------------------------ problem -> properties
 
 
+def object_settings_to_scene(bscene, settings, reset_others: bool = False, where: str = "objects") -> None:
+    """Write Include and Surface Class of the named objects (``ObjectSetting``s); with ``reset_others``
+    every other object of the scene gets the defaults (Include on, Auto). Names are checked first, so a
+    bad name changes nothing."""
+    for i, s in enumerate(settings):
+        if bpy.data.objects.get(s.object) is None:
+            raise InputError(f"{where}[{i}].object: no object named '{s.object}'")
+    named = {s.object: s for s in settings}
+    targets = list(bscene.objects) if reset_others else [bpy.data.objects[n] for n in named]
+    for obj in targets:
+        s = named.get(obj.name, ObjectSetting(obj.name))
+        obj.radiopt.include = s.include
+        obj.radiopt.surface_class = s.surface_class.upper()
+
+
 def problem_to_scene(bscene, problem: DesignProblem) -> None:
     """Write a problem into ``bscene.radiopt`` and the objects' ``radiopt`` roles. Objects not named in
-    ``free`` keep their role; the objective weights and goals are replaced."""
+    ``free`` keep their role; the objective weights and goals are replaced; Include and Surface Class
+    are written for the objects the problem names (for every object when the spec has an ``objects``
+    section: those it does not name get the defaults)."""
+    object_settings_to_scene(bscene, problem.objects, reset_others="objects" in problem.sections_given)
     props = bscene.radiopt
     by_object: dict[str, dict[str, FreeVariable]] = {}
     for f in problem.free:

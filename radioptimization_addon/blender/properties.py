@@ -23,7 +23,9 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..engine import light_units
 from ..engine import problem as model
+from ..engine.photometry import LUMINOUS_EFFICACY, luminance
 
 ROLES = [
     ("NONE", "None", "Fixed: the object keeps its settings"),
@@ -75,6 +77,64 @@ METHODS = [(m, *_METHOD_LABELS[m]) for m in model.METHODS]
 _RANGE, _OPTIMIZER = model.SETTING_RANGES, model.OPTIMIZER_RANGES
 
 
+# ------------------------------------------------------------- the quantity a role's bounds are stated in
+
+
+def spot_is_cosn(p) -> bool:
+    """A Spotlight whose aim or beam is free is the paper's cos^n spot: its power variable is its flux Φ."""
+    return p.role == "SPOT" and (p.spot_free_direction or p.spot_free_exponent)
+
+
+def light_exponent(obj) -> float:
+    """The cos^n exponent a spot light starts from (an applied cos^n spot's, or its cone's match)."""
+    data = obj.data
+    prop = obj.get("radiopt_cosn") or data.get("radiopt_cosn")
+    if prop is not None:
+        return float(prop["exponent"])
+    return light_units.cosn_exponent_for_cone(data.spot_size, data.spot_blend)
+
+
+def lumens_per_unit(obj, cached_flux_per_strength: float | None = None) -> float | None:
+    """Luminous flux (lm) per unit of the value a role's power bounds hold: per W of Blender Power for a
+    point, area or Blender-cone spot light, per W of flux Φ for a cos^n spot, per unit of emission
+    strength for an emissive mesh (only with ``cached_flux_per_strength``, from a solved model)."""
+    if obj.type == "LIGHT":
+        y = float(luminance(obj.data.color[:]))
+        if obj.data.type == "SPOT" and not spot_is_cosn(obj.radiopt):
+            return LUMINOUS_EFFICACY * y * light_units.blender_spot_flux(1.0, obj.data.spot_size, obj.data.spot_blend)
+        return LUMINOUS_EFFICACY * y
+    if cached_flux_per_strength is not None:
+        return LUMINOUS_EFFICACY * float(cached_flux_per_strength)
+    return None
+
+
+def _lm_property(bound: str):
+    """A cos^n spot's flux bound in lumens: a view of ``power_min``/``power_max`` (flux Φ in W)."""
+    def get(self):
+        per = lumens_per_unit(self.id_data)
+        return float(getattr(self, bound)) * (per or 0.0)
+
+    def set(self, value):
+        per = lumens_per_unit(self.id_data)
+        if per:
+            setattr(self, bound, max(float(value) / per, 0.0))
+    return get, set
+
+
+def _beam_property(bound: str):
+    """A beam angle bound (full angle at half peak, degrees): a view of an exponent bound (the narrowest
+    beam is the largest exponent)."""
+    def get(self):
+        return light_units.beam_angle_deg(max(float(getattr(self, bound)), model.EXPONENT_MIN))
+
+    def set(self, value):
+        setattr(self, bound, max(light_units.exponent_for_beam_angle(float(value)), model.EXPONENT_MIN))
+    return get, set
+
+
+BEAM_ANGLE_MAX = light_units.beam_angle_deg(model.EXPONENT_MIN)  # 120°: the widest cos^n beam (n = 1)
+
+
 def _term_property_group():
     annotations = {}
     for ident, label, sense, desc in TERMS:
@@ -102,9 +162,11 @@ class RADIOPT_PG_object(bpy.types.PropertyGroup):
         description="How the perception terms classify this object's surfaces",
     )
     power_min: FloatProperty(name="Min Power", default=0.0, min=0.0, soft_max=10000.0,
-                             description="Lower bound of the power (W; emission strength for emissive meshes)")
+                             description="Lower bound of the light's Blender Power (W), of an emissive mesh's "
+                                         "emission strength, or of a cos^n spot's flux (W; shown in lm)")
     power_max: FloatProperty(name="Max Power", default=1000.0, min=0.0, soft_max=10000.0,
-                             description="Upper bound of the power (W; emission strength for emissive meshes)")
+                             description="Upper bound of the light's Blender Power (W), of an emissive mesh's "
+                                         "emission strength, or of a cos^n spot's flux (W; shown in lm)")
     reflectance_min: FloatProperty(name="Min Reflectance", default=0.05, min=0.0, max=model.REFLECTANCE_MAX,
                                    description="Lower bound of the diffuse reflectance (luminance of the albedo)")
     reflectance_max: FloatProperty(name="Max Reflectance", default=0.9, min=0.0, max=model.REFLECTANCE_MAX,
@@ -118,6 +180,25 @@ class RADIOPT_PG_object(bpy.types.PropertyGroup):
                                 description="Lower bound of the cos^n exponent")
     exponent_max: FloatProperty(name="Max Exponent", default=50.0, min=model.EXPONENT_MIN, soft_max=200.0,
                                 description="Upper bound of the cos^n exponent")
+    beam_angle_min: FloatProperty(
+        name="Narrowest Beam", min=0.5, max=BEAM_ANGLE_MAX, precision=1,
+        get=_beam_property("exponent_max")[0], set=_beam_property("exponent_max")[1],
+        description="Narrowest beam angle (°, full angle where the intensity falls to half its peak): the "
+                    "largest cos^n exponent, n = ln ½ / ln cos(angle/2)",
+    )
+    beam_angle_max: FloatProperty(
+        name="Widest Beam", min=0.5, max=BEAM_ANGLE_MAX, precision=1,
+        get=_beam_property("exponent_min")[0], set=_beam_property("exponent_min")[1],
+        description="Widest beam angle (°, full angle at half peak); 120° is the widest cos^n beam (n = 1)",
+    )
+    flux_min_lm: FloatProperty(
+        name="Min Flux", min=0.0, soft_max=100000.0, get=_lm_property("power_min")[0], set=_lm_property("power_min")[1],
+        description="Lower bound of the spot's luminous flux (lm); its Blender Power is 2(n+1) × the flux in W",
+    )
+    flux_max_lm: FloatProperty(
+        name="Max Flux", min=0.0, soft_max=100000.0, get=_lm_property("power_max")[0], set=_lm_property("power_max")[1],
+        description="Upper bound of the spot's luminous flux (lm); its Blender Power is 2(n+1) × the flux in W",
+    )
     # Last computed statistics (read-only display; written by Compute Baseline / Optimize).
     has_stats: BoolProperty(default=False, options={"HIDDEN"})
     illuminance_avg: FloatProperty(name="Illuminance (avg)", unit="NONE")

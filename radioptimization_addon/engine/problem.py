@@ -36,6 +36,7 @@ QUANTITIES = ("radiosity", "illuminance", "luminance", "brightness")
 STATS = ("min", "max", "avg")
 OPS = (">=", "<=", "=")
 METHODS = ("lbfgsb", "slsqp", "trust-constr", "paper")
+SURFACE_CLASSES = ("auto", "wall", "horizontal", "excluded")  # how the perception terms count a surface
 
 # The one unit table (report v1 spells them in ASCII; ``display_unit`` gives the panel's spelling).
 UNITS = {"radiosity": "W/m^2", "illuminance": "lx", "luminance": "cd/m^2", "brightness": "bril", "power": "W",
@@ -109,6 +110,8 @@ OPTIMIZER_RANGES = {
     "max_iterations": Range(int, 1, 100_000),
     "multi_start": Range(int, 1, 100),
 }
+# Pictures (``--images``): Cycles render samples; without them no Cycles render is made.
+IMAGE_RANGES = {"cycles_samples": Range(int, 1, 65536)}
 OPTIMIZER_FLAGS = ("adapt_brightness", "normalize_terms")
 OPTIMIZER_KEYS = ("method", *OPTIMIZER_RANGES, *OPTIMIZER_FLAGS)
 assert set(SETTING_RANGES) == {f.name for f in fields(Settings)}, "every setting needs a range"
@@ -308,6 +311,43 @@ class OptimizerOptions:
         return "differentiated" if self.adapt_brightness else "fixed"
 
 
+@dataclass(frozen=True)
+class ObjectSetting:
+    """How one object takes part, beyond its free variables: ``include`` (off: left out of the model, as
+    if hidden from rendering) and ``surface_class`` (how the perception terms count its surfaces:
+    ``auto`` by the face normal, ``wall``, ``horizontal`` or ``excluded``)."""
+
+    object: str
+    include: bool = True
+    surface_class: str = "auto"
+
+    @classmethod
+    def checked(cls, object=None, include=True, surface_class="auto", path: str = "objects[0]") -> ObjectSetting:
+        return cls(object_name(object, f"{path}.object"), flag(include, f"{path}.include"),
+                   one_of(surface_class, SURFACE_CLASSES, f"{path}.surface_class"))
+
+    @property
+    def is_default(self) -> bool:
+        return self.include and self.surface_class == "auto"
+
+
+@dataclass(frozen=True)
+class ImageOptions:
+    """What ``--images`` renders besides the engine's pictures: a Cycles render of the result with
+    ``cycles_samples`` samples (None: no Cycles render)."""
+
+    cycles_samples: int | None = None
+
+    @classmethod
+    def checked(cls, values: dict, path: str = "images") -> ImageOptions:
+        out = {}
+        for key, value in values.items():
+            if key not in IMAGE_RANGES:
+                _fail(f"{path}.{key}", f"unknown key (allowed: {', '.join(IMAGE_RANGES)})")
+            out[key] = IMAGE_RANGES[key].check(value, f"{path}.{key}")
+        return cls(**out)
+
+
 def checked_settings(values: dict, path: str = "settings") -> dict:
     """Range-check engine settings given by name (a subset of radiosity.Settings' fields)."""
     out = {}
@@ -335,6 +375,8 @@ class DesignProblem:
     optimizer: OptimizerOptions = OptimizerOptions()
     optimizer_given: frozenset = frozenset()
     sections_given: frozenset = frozenset({"free", "goals", "constraints"})  # JSON sections present
+    objects: tuple[ObjectSetting, ...] = ()  # objects whose include or surface class is not the default
+    images: ImageOptions = ImageOptions()
 
     def __post_init__(self):
         seen = set()
@@ -342,6 +384,11 @@ class DesignProblem:
             if (f.object, f.variable) in seen:
                 _fail(f"free[{i}]", f"'{f.variable}' of '{f.object}' is listed twice")
             seen.add((f.object, f.variable))
+        names = set()
+        for i, o in enumerate(self.objects):
+            if o.object in names:
+                _fail(f"objects[{i}]", f"'{o.object}' is listed twice")
+            names.add(o.object)
 
     def engine_settings(self) -> Settings:
         return settings_of(self.settings)
@@ -359,6 +406,8 @@ class DesignProblem:
         free = {(f.object, f.variable): f for f in base.free}
         for f in self.free:
             free[(f.object, f.variable)] = f
+        objects = {o.object: o for o in base.objects}
+        objects.update({o.object: o for o in self.objects})
         options = {k: getattr(self.optimizer if k in self.optimizer_given else base.optimizer, k)
                    for k in (f.name for f in fields(OptimizerOptions))}
         return DesignProblem(
@@ -368,6 +417,8 @@ class DesignProblem:
             settings={**base.settings, **self.settings},
             optimizer=OptimizerOptions(**options),
             optimizer_given=base.optimizer_given | self.optimizer_given,
+            objects=tuple(objects.values()),
+            images=self.images if self.images != ImageOptions() else base.images,
         )
 
 

@@ -7,7 +7,9 @@ e.g. ``free[2].variable: 'brightnes' is not one of power, reflectance, direction
 Mapping of the JSON keys to the problem: ``free`` → ``DesignProblem.free`` (FreeVariable),
 ``goals`` → ``DesignProblem.terms`` (ObjectiveTerm: the objective's terms), ``constraints`` →
 ``DesignProblem.goals`` (DesignGoal: the design goals), ``settings`` → the engine settings,
-``optimizer`` → OptimizerOptions.
+``optimizer`` → OptimizerOptions; beyond design.md's v1 fields (optional, README): ``objects`` →
+ObjectSetting (an object's ``include`` and ``surface_class``, what the panel's Include and Surface Class
+say) and ``images`` → ImageOptions (``cycles_samples``: a Cycles render in ``--images``).
 """
 
 from __future__ import annotations
@@ -18,21 +20,25 @@ from pathlib import Path
 
 from .errors import InputError
 from .problem import (
+    IMAGE_RANGES,
     OPTIMIZER_KEYS,
     SETTING_RANGES,
     DesignGoal,
     DesignProblem,
     FreeVariable,
+    ImageOptions,
     ObjectiveTerm,
+    ObjectSetting,
     OptimizerOptions,
     checked_settings,
 )
 
 SPEC_VERSION = 1
-TOP_KEYS = ("version", "settings", "free", "goals", "constraints", "optimizer")
+TOP_KEYS = ("version", "settings", "free", "goals", "constraints", "optimizer", "objects", "images")
 FREE_KEYS = ("object", "variable", "min", "max")
 TERM_KEYS = ("term", "sense", "weight")
 GOAL_KEYS = ("objects", "quantity", "stat", "op", "value")
+OBJECT_KEYS = ("object", "include", "surface_class")
 
 
 def _fail(path: str, msg: str):
@@ -58,7 +64,7 @@ def _list(obj, path):
 
 
 def parse_sections(free=(), goals=(), constraints=(), settings=None, optimizer=None,
-                   given=("free", "goals", "constraints")) -> DesignProblem:
+                   given=("free", "goals", "constraints"), objects=(), images=None) -> DesignProblem:
     """A DesignProblem from the spec's sections (JSON-shaped lists and objects)."""
     parsed_free = tuple(
         FreeVariable.checked(path=f"free[{i}]", **_keys(f, FREE_KEYS, f"free[{i}]", ("object",)))
@@ -74,10 +80,15 @@ def parse_sections(free=(), goals=(), constraints=(), settings=None, optimizer=N
     )
     settings = checked_settings(_keys(settings or {}, tuple(SETTING_RANGES), "settings"))
     options = _keys(optimizer or {}, OPTIMIZER_KEYS, "optimizer")
+    object_settings = tuple(
+        ObjectSetting.checked(path=f"objects[{i}]", **_keys(o, OBJECT_KEYS, f"objects[{i}]", ("object",)))
+        for i, o in enumerate(_list(objects, "objects"))
+    )
     return DesignProblem(
         free=parsed_free, terms=terms, goals=design_goals, settings=settings,
         optimizer=OptimizerOptions.checked(options), optimizer_given=frozenset(options),
-        sections_given=frozenset(given),
+        sections_given=frozenset(given), objects=object_settings,
+        images=ImageOptions.checked(_keys(images or {}, tuple(IMAGE_RANGES), "images")),
     )
 
 
@@ -90,7 +101,8 @@ def parse_spec(data) -> DesignProblem:
     return parse_sections(
         free=data.get("free", []), goals=data.get("goals", []), constraints=data.get("constraints", []),
         settings=data.get("settings", {}), optimizer=data.get("optimizer", {}),
-        given=tuple(k for k in ("free", "goals", "constraints") if k in data),
+        given=tuple(k for k in ("free", "goals", "constraints", "objects") if k in data),
+        objects=data.get("objects", []), images=data.get("images", {}),
     )
 
 
@@ -124,6 +136,10 @@ def spec_dict(problem: DesignProblem) -> dict:
         "constraints": [{"objects": list(g.objects), "quantity": g.quantity, "stat": g.stat, "op": g.op,
                          "value": g.value} for g in problem.goals],
         "optimizer": optimizer,
+        **({"objects": [{"object": o.object, "include": o.include, "surface_class": o.surface_class}
+                        for o in problem.objects]} if problem.objects else {}),
+        **({"images": {"cycles_samples": problem.images.cycles_samples}}
+           if problem.images.cycles_samples is not None else {}),
     }
 
 
