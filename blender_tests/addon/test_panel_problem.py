@@ -1,9 +1,11 @@
 """The panel speaks the design problem's language (engine/problem.py): the same vocabularies, the same hard
 limits, and a faithful mapping in both directions (blender/problem_properties.py)."""
 
+import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("bpy")
@@ -121,3 +123,188 @@ def test_equal_bounds_are_refused_in_the_panels_words(addon):
     engine_scene, _ = extract_scene(bpy.context)
     with pytest.raises(InputError, match="'Lamp': min power 200 equals max power 200"):
         problem_from_scene(addon, engine_scene)
+
+
+# ---- Export/Import Spec round-trips every panel setting ----
+
+# Every property of the panel, classified: what Export Spec writes (and Import reads back) is compared after
+# a panel -> spec file -> fresh panel round trip; the rest is display, UI or last-result state. A new
+# property fails this test until it is classified.
+SCENE_STUDY = {"objective", "goals", "max_element_size", "rays_per_side", "method", "max_iterations",
+               "multi_start", "seed", "normalize_terms"}
+SCENE_NOT_STUDY = {"goal_index", "show_results_collection", "use_attribute_colors", "status", "result",
+                   "result_plan", "backup"}
+OBJECT_STUDY = {"include", "role", "surface_class", "power_min", "power_max", "reflectance_min", "reflectance_max",
+                "spot_free_power", "spot_free_direction", "spot_free_exponent", "exponent_min", "exponent_max"}
+OBJECT_VIEWS = {"beam_angle_min", "beam_angle_max", "flux_min_lm", "flux_max_lm"}  # get/set views of the above
+OBJECT_NOT_STUDY = {"has_stats", "illuminance_avg", "illuminance_min", "illuminance_max", "luminance_avg",
+                    "brightness_avg"}
+GOAL_STUDY = {"objects", "quantity", "stat", "op", "value", "enabled"}
+GOAL_NOT_STUDY = {"collection", "achieved", "satisfied", "has_result"}  # a collection is exported as its names
+
+
+def own_properties(struct) -> set[str]:
+    return {p.identifier for p in struct.bl_rna.properties if p.identifier not in ("rna_type", "name")}
+
+
+def snapshot(scene) -> dict:
+    props = scene.radiopt
+    out = {k: getattr(props, k) for k in SCENE_STUDY - {"objective", "goals"}}
+    weights = props.objective
+    for term in model.TERMS:
+        w = round(weights[f"{term}_weight"] if f"{term}_weight" in weights else 0.0, 6)
+        out[f"{term}_weight"] = w
+        if w > 0:  # the sense of a term that is off is not part of the problem
+            out[f"{term}_sense"] = getattr(weights, f"{term}_sense")
+    out["goals"] = [(g.object_names(), *(getattr(g, k) for k in sorted(GOAL_STUDY - {"objects"}))) for g in props.goals]
+    for obj in scene.objects:
+        p = obj.radiopt
+        row = {k: getattr(p, k) for k in ("include", "role", "surface_class")}
+        if p.role in ("EMITTER", "SPOT") and (p.role == "EMITTER" or p.spot_free_power):
+            row.update(power_min=p.power_min, power_max=p.power_max)
+        if p.role == "REFLECTOR":
+            row.update(reflectance_min=p.reflectance_min, reflectance_max=p.reflectance_max)
+        if p.role == "SPOT":
+            row.update({k: getattr(p, k) for k in ("spot_free_power", "spot_free_direction", "spot_free_exponent")})
+            if p.spot_free_exponent:
+                row.update(exponent_min=p.exponent_min, exponent_max=p.exponent_max)
+        out[obj.name] = row
+    return out
+
+
+def reset_panel(scene):
+    props = scene.radiopt
+    for name in SCENE_STUDY - {"objective", "goals"}:
+        props.property_unset(name)
+    for name in own_properties(props.objective):
+        props.objective.property_unset(name)
+    props.goals.clear()
+    for obj in scene.objects:
+        for name in OBJECT_STUDY:
+            obj.radiopt.property_unset(name)
+
+
+def test_export_import_round_trips_every_panel_setting(addon, tmp_path):
+    import json
+
+    from radioptimization_addon.engine.spec import load_spec, spec_dict
+
+    props = addon.radiopt
+    assert own_properties(props) == SCENE_STUDY | SCENE_NOT_STUDY
+    assert own_properties(bpy.data.objects.new("E", None).radiopt) == OBJECT_STUDY | OBJECT_VIEWS | OBJECT_NOT_STUDY
+    assert own_properties(props.goals.add()) == GOAL_STUDY | GOAL_NOT_STUDY
+    props.goals.clear()
+
+    objs = lit_room_with_roles(addon)
+    lamp, spot = bpy.data.objects["Lamp"], bpy.data.objects["Spot"]
+    lamp.radiopt.power_min, lamp.radiopt.power_max = 3.0, 400.0
+    spot.radiopt.spot_free_exponent = True
+    spot.radiopt.exponent_min, spot.radiopt.exponent_max = 2.0, 30.0
+    spot.radiopt.power_min, spot.radiopt.power_max = 1.5, 80.0
+    objs["North"].radiopt.reflectance_min = 0.15
+    objs["Desk"].radiopt.surface_class = "HORIZONTAL"
+    objs["West"].radiopt.surface_class = "WALL"
+    objs["Ceiling"].radiopt.surface_class = "EXCLUDED"
+    objs["East"].radiopt.include = False
+    w = props.objective
+    w.power_weight, w.private_weight, w.private_sense, w.energy_weight = 0.7, 0.25, "MIN", 1.5
+    props.max_element_size, props.rays_per_side, props.seed = 0.6, 48, 7
+    props.method, props.max_iterations, props.multi_start, props.normalize_terms = "slsqp", 77, 2, False
+    before = snapshot(addon)
+
+    engine_scene, _ = extract_scene(bpy.context)
+    problem, _ = problem_from_scene(addon, engine_scene)
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(spec_dict(problem)))  # what Export Spec writes
+    data = json.loads(path.read_text())
+    assert {o["object"]: (o["include"], o["surface_class"]) for o in data["objects"]} == {
+        "Desk": (True, "horizontal"), "West": (True, "wall"), "Ceiling": (True, "excluded"), "East": (False, "auto")}
+
+    reset_panel(addon)
+    assert snapshot(addon) != before  # the reset changed something to compare
+    assert objs["East"].radiopt.include  # reset to the default
+    problem_to_scene(addon, load_spec(path))  # what Import Spec does
+    after = snapshot(addon)
+    assert after == before
+    back, _ = problem_from_scene(addon, extract_scene(bpy.context)[0])
+    assert back == problem
+
+
+def test_import_resets_objects_the_spec_leaves_at_their_defaults(addon):
+    objs = lit_room_with_roles(addon)
+    objs["Desk"].radiopt.surface_class = "WALL"
+    objs["East"].radiopt.include = False
+    problem_to_scene(addon, parse_spec({"version": 1, "objects": [{"object": "West", "surface_class": "horizontal"}]}))
+    assert objs["Desk"].radiopt.surface_class == "AUTO" and objs["East"].radiopt.include
+    assert objs["West"].radiopt.surface_class == "HORIZONTAL"
+    with pytest.raises(InputError, match=r"objects\[0\].object: no object named 'Nope'"):
+        problem_to_scene(addon, parse_spec({"version": 1, "objects": [{"object": "Nope", "include": False}]}))
+
+
+# ---- the artist's units ----
+
+
+def test_beam_angle_and_lumen_views_of_the_bounds(addon):
+    from radioptimization_addon.engine import light_units
+
+    spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 50.0)
+    p = spot.radiopt
+    p.role = "SPOT"
+    p.beam_angle_min = 30.0  # the narrowest beam is the largest exponent
+    assert p.exponent_max == pytest.approx(math.log(0.5) / math.log(math.cos(math.radians(15))), rel=1e-5)
+    assert p.beam_angle_min == pytest.approx(30.0, rel=1e-5)
+    p.exponent_min = 1.0
+    assert p.beam_angle_max == pytest.approx(120.0, rel=1e-6)
+    p.beam_angle_max = 90.0
+    assert p.exponent_min == pytest.approx(2.0, rel=1e-5)
+    assert p.beam_angle_max == pytest.approx(light_units.beam_angle_deg(p.exponent_min), rel=1e-6)
+    # a cos^n spot's power bound is its flux: 683 lm per W for a white light, 683·Y for a coloured one
+    p.flux_max_lm = 6830.0
+    assert p.power_max == pytest.approx(10.0, rel=1e-6)
+    spot.data.color = (1.0, 0.5, 0.2)
+    y = 0.2126 + 0.7152 * 0.5 + 0.0722 * 0.2
+    assert p.flux_max_lm == pytest.approx(683.0 * y * 10.0, rel=1e-4)  # design.md §2 weights, to 4 digits
+
+
+def test_messages_in_the_panels_words(addon):
+    from radioptimization_addon.blender.problem_properties import panel_words
+
+    objs = lit_room_with_roles(addon)
+    engine_scene, _ = extract_scene(bpy.context)
+    problem, rows = problem_from_scene(addon, engine_scene)
+    i = next(k for k, f in enumerate(problem.free) if f.variable == "reflectance")
+    text = panel_words(f"free[{i}].max: limited to 0.5848 so that no colour channel of 'North' exceeds 0.98",
+                       problem.free, rows, problem.terms)
+    assert text == ("'North' (Free Reflector, Reflectance Max): limited to 0.5848 so that no colour channel of "
+                    "'North' exceeds 0.98")
+    j = next(k for k, f in enumerate(problem.free) if f.variable == "exponent")
+    assert panel_words(f"free[{j}].max: x", problem.free, rows, problem.terms) == \
+        "'Spot' (Spotlight, Beam Angle Min): x"
+    addon.radiopt.goals[0].enabled = False  # the problem's goal 0 is then the panel's goal 2
+    problem, rows = problem_from_scene(addon, engine_scene)
+    assert panel_words("constraints[0].value: bad; settings.seed, optimizer.max_iterations", problem.free, rows,
+                       problem.terms) == "Goal 2 (Value): bad; Settings: Seed, Settings: Max Iterations"
+    assert objs  # the room
+
+
+def test_a_textured_reflector_is_refused_and_apply_counts_what_it_applied(addon):
+    from radioptimization_addon.blender import apply as apply_module
+    from radioptimization_addon.blender import job as job_module
+
+    objs = lit_room_with_roles(addon)
+    image = cb.make_image("Checker", np.full((4, 4, 4), 0.5))
+    objs["South"].data.materials.clear()
+    objs["South"].data.materials.append(cb.image_diffuse_material("Tiles", image))
+    objs["South"].radiopt.role = "REFLECTOR"
+    with pytest.raises(InputError, match=r"'South' is a Free Reflector but the base colour of material 'Tiles' "
+                                         r"comes from 'Image Texture'"):
+        job_module.gather(bpy.context, optimize=True)
+    # a stored design from before (or a spec run) naming the textured object: Apply leaves it out of its count
+    plan = apply_module.DesignPlan(reflectors=[apply_module.PlannedReflector("South", 0.5, 0.2),
+                                               apply_module.PlannedReflector("North", 0.5, 0.2)])
+    north = objs["North"].active_material.node_tree.nodes["Diffuse BSDF"].inputs["Color"]
+    old = np.array(north.default_value[:3])
+    notes, count = apply_module.apply_plan(addon, plan)
+    assert count == 1 and len(notes) == 1 and "'South'" in notes[0] and "not applied" in notes[0]
+    new_north = objs["North"].active_material.node_tree.nodes["Diffuse BSDF"].inputs["Color"].default_value[:3]
+    np.testing.assert_allclose(new_north, old * 0.5, rtol=1e-6)
