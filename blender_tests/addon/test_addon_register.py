@@ -152,6 +152,7 @@ class _Layout:
         module, _, name = idname.partition(".")
         assert hasattr(getattr(bpy.ops, module), name), f"no operator {idname}"
         self.log.append(("operator", idname))
+        return type("OperatorProperties", (), {})()
 
     def template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kwargs):
         assert hasattr(bpy.types, list_type)
@@ -177,8 +178,10 @@ def test_panels_draw(addon):
     scenes.add_goal(scene, ["Desk"], value=100.0)
     assert bpy.ops.radiopt.compute_baseline() == {"FINISHED"}
     lamp.radiopt.role = "EMITTER"
+    spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 50.0)
+    spot.radiopt.spot_free_exponent = True
     log = []
-    for obj, role in ((lamp, "EMITTER"), (objs["West"], "REFLECTOR"), (objs["Desk"], "NONE")):
+    for obj, role in ((lamp, "EMITTER"), (objs["West"], "REFLECTOR"), (objs["Desk"], "NONE"), (spot, "SPOT")):
         obj.radiopt.role = role
         bpy.context.view_layer.objects.active = obj
         for cls in panel.CLASSES:
@@ -194,12 +197,32 @@ def test_panels_draw(addon):
     labels = " | ".join(text for kind, text in log if kind == "label")
     assert "Illuminance avg" in labels and "lx" in labels and "bril" in labels and "cd/m²" in labels
     assert "Goal 1:" in labels and "Total power" in labels
+    assert "= 0 – 683,000 lm" in labels  # the lamp's Power bounds 0–1000 W (white) in lumens beside
+    assert "Blender Power" in labels and "cos^n exponent" in labels
+    assert "Privacy: bright but uneven light" in labels  # each impression preset explained
     ops = {name for kind, name in log if kind == "operator"}
     assert {"radiopt.compute_baseline", "radiopt.optimize", "radiopt.apply", "radiopt.revert",
-            "radiopt.goal_add", "radiopt.goal_remove", "radiopt.goal_from_selection"} <= ops
+            "radiopt.goal_add", "radiopt.goal_remove", "radiopt.goal_from_selection",
+            "radiopt.impression_preset"} <= ops
     props = {name for kind, name in log if kind == "prop"}
     assert {"role", "power_min", "reflectance_max", "energy", "objects", "value", "power_weight",
-            "max_element_size"} <= props
+            "max_element_size", "flux_min_lm", "flux_max_lm", "beam_angle_min", "beam_angle_max"} <= props
+
+
+def test_impression_presets_set_the_weights_in_one_click(addon):
+    from radioptimization_addon.blender import presets
+    from radioptimization_addon.blender.problem_properties import objective_terms
+    from radioptimization_addon.engine.problem import IMPRESSION_PRESETS
+
+    scene = addon
+    scene.radiopt.objective.energy_weight = 2.0  # a hand-set weight the preset replaces
+    for name, (terms, _line) in IMPRESSION_PRESETS.items():
+        assert bpy.ops.radiopt.impression_preset(preset=name) == {"FINISHED"}
+        assert tuple(objective_terms(scene)) == terms
+        assert presets.active_preset(scene) == name
+    assert [t.term for t in IMPRESSION_PRESETS["private"][0]] == ["power", "private"]
+    scene.radiopt.objective.brightness_weight = 0.5
+    assert presets.active_preset(scene) is None
 
 
 def test_goal_list_operators(addon):

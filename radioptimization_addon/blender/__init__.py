@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import bpy
 
-from . import live_preview, operators, panel, preferences, properties
+from . import live_preview, operators, panel, preferences, presets, properties
 
 
 def _classes():
-    return (*preferences.CLASSES, *operators.CLASSES, *panel.CLASSES)
+    return (*preferences.CLASSES, *operators.CLASSES, *presets.CLASSES, *panel.CLASSES)
 
 
 def register():

@@ -8,6 +8,7 @@ import bpy
 from ..engine import light_units
 from ..engine.photometry import LUMINOUS_EFFICACY
 from ..engine.problem import display_unit
+from . import presets
 from .apply import reflectance_blocker
 from .extract import emission_strength_input
 from .properties import TERMS, light_exponent, lumens_per_unit, spot_is_cosn
@@ -228,6 +229,7 @@ class RADIOPT_PT_objective(_Panel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         obj = context.scene.radiopt.objective
+        presets.draw_presets(layout, context.scene)
         col = layout.column(align=True)
         for ident, label, _sense, _desc in TERMS:
             row = col.row(align=True)

@@ -348,6 +348,20 @@ class ImageOptions:
         return cls(**out)
 
 
+# The paper's impressions (§3.3, Flynn's studies; INDSCAL coefficients in objectives.py) as objective
+# presets, each with the least power: name -> (terms, one line for the panel).
+IMPRESSION_PRESETS = {
+    "clear": ((ObjectiveTerm("power", "min", 1.0), ObjectiveTerm("clear", "max", 1.0)),
+              "Visual clarity: bright, even light, not concentrated on the walls"),
+    "pleasant": ((ObjectiveTerm("power", "min", 1.0), ObjectiveTerm("pleasant", "max", 1.0)),
+                 "Pleasantness: bright, even light with the walls lit a little more"),
+    "private": ((ObjectiveTerm("power", "min", 1.0), ObjectiveTerm("private", "max", 1.0)),
+                "Privacy: bright but uneven light, pools of light rather than an evenly lit room"),
+    "power_only": ((ObjectiveTerm("power", "min", 1.0),),
+                   "Power only: the least power that meets the design goals, no impression"),
+}
+
+
 def checked_settings(values: dict, path: str = "settings") -> dict:
     """Range-check engine settings given by name (a subset of radiosity.Settings' fields)."""
     out = {}
