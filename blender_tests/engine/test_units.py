@@ -116,3 +116,45 @@ def test_uniformity_of_an_illuminance_goal(room):
     rows = report.goal_rows(study.final.goals, study.uniformity)
     assert rows[0]["uniformity"] == pytest.approx(u0) and "uniformity" not in rows[1]
     assert illuminance_uniformity(study.model, study.final_solution, ["Nothing"]) is None
+
+
+# ---- progress by measured work ----
+
+
+def test_progress_estimates_the_iterations_left_from_a_geometric_convergence():
+    from radioptimization_addon.engine.progress import CONVERGED, StudyProgress
+
+    ticks = iter(range(1000))
+    p = StudyProgress(max_iterations=200, clock=lambda: float(next(ticks)))
+    p.form_factors(0.5)
+    assert p.state.fraction == pytest.approx(0.1)  # half the form factors: half their 20% share
+    for k in range(1, 11):
+        state = p.iteration(k, 1000.0 + 0.5**k)
+    # the relative change m halves each iteration (m_10 ≈ 0.5^10 / 1000): CONVERGED after log2(m_10/CONVERGED) more
+    expected = math.log(CONVERGED / (0.5**10 / 1000.0)) / math.log(0.5)
+    assert p.remaining_iterations(10) == pytest.approx(expected, rel=0.02)
+    assert state.seconds_left == pytest.approx((p.total_estimate - 10) * 1.0, rel=1e-9)  # 1 s per iteration
+    assert 0.2 < state.fraction < 0.99
+    assert p.finish().fraction == 1.0
+
+
+def test_progress_is_monotone_and_gradual_on_a_real_run(room):
+    from radioptimization_addon.engine.progress import StudyProgress
+
+    design = parse_spec({"version": 1, "settings": {"max_element_size": 0.5, "rays_per_side": 16}, "free": [
+        {"object": "White", "variable": "power"}, {"object": "Warm", "variable": "power"},
+        {"object": "Spot", "variable": "power"}, {"object": "Spot", "variable": "direction", "max": 40},
+        {"object": "Spot", "variable": "exponent"}, {"object": "North Wall", "variable": "reflectance"}],
+        "goals": [{"term": "power"}, {"term": "clear", "sense": "max"}],
+        "constraints": [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300}]})
+    p = StudyProgress(design.optimizer.max_iterations)
+    fractions = []
+    study = run_study(room.scene, design, progress=lambda stage, f: fractions.append(p.form_factors(f).fraction),
+                      on_iteration=lambda i: fractions.append(
+                          p.iteration(i.iteration, i.objective, i.worst_violation).fraction))
+    fractions.append(p.finish().fraction)
+    assert study.result.iterations >= 5
+    assert np.all(np.diff(fractions) >= 0) and fractions[-1] == 1.0
+    assert len(set(fractions)) >= 5  # it moves during the run, not only at the end
+    assert max(np.diff(fractions)) < 0.6  # no jump from a fraction of the bar to done
+    assert p.state.seconds_left == 0.0

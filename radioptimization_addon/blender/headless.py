@@ -26,6 +26,7 @@ from ..engine.errors import InputError
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
 from ..engine.problem import DesignProblem, check_scene
+from ..engine.progress import StudyProgress, format_seconds
 from ..engine.study import object_table, run_study
 from . import apply as apply_module
 from . import color_attributes
@@ -67,18 +68,26 @@ def parser() -> argparse.ArgumentParser:
 
 
 class Progress:
-    """Progress lines on stderr: a percentage while form factors are computed, one line per iteration."""
+    """Progress lines on stderr: a percentage while form factors are computed, one line per iteration
+    with the time left estimated from the convergence (engine/progress.py)."""
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.t0 = time.perf_counter()
         self._last = -1
+        self.tracker = StudyProgress()
+
+    def start(self, problem: DesignProblem, optimizing: bool) -> None:
+        options = problem.optimizer
+        self.tracker = StudyProgress(options.max_iterations * options.multi_start, optimizing=optimizing)
 
     def line(self, text: str) -> None:
         if not self.quiet:
             print(text, file=sys.stderr, flush=True)
 
     def stage(self, stage: str, fraction: float) -> None:
+        if stage == "form_factors":
+            self.tracker.form_factors(fraction)
         pct = int(fraction * 100)
         if self.quiet or pct == self._last or (pct % 10 and pct != 100):
             return
@@ -86,8 +95,10 @@ class Progress:
         self.line(f"{stage.replace('_', ' ')}: {pct:3d}%")
 
     def iteration(self, info) -> None:
+        state = self.tracker.iteration(info.iteration, info.objective, info.worst_violation)
+        left = "" if state.seconds_left is None else f"  about {format_seconds(state.seconds_left)} left"
         self.line(f"iteration {info.iteration:4d}  objective {info.objective: .6g}  "
-                  f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s")
+                  f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s{left}")
 
 
 def _atomic_write(final: Path, write) -> None:
@@ -216,6 +227,7 @@ def _run(args, progress: Progress) -> int:
         raise InputError(f"{input_path.name}: the scene has no renderable mesh objects")
     problem = _problem_for(bscene, engine_scene, args.spec, override)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
+    progress.start(problem, optimizing=not args.solve_only)
 
     study = run_study(engine_scene, problem, progress=progress.stage, on_iteration=progress.iteration,
                       solve_only=args.solve_only)

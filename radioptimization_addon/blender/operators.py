@@ -18,6 +18,7 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 from ..engine import spec as spec_module
 from ..engine.errors import Cancelled, InputError
 from ..engine.problem import check_scene
+from ..engine.progress import StudyProgress, format_seconds
 from ..engine.study import StudyDriver
 from . import apply as apply_module
 from . import color_attributes, live_preview, stats
@@ -135,6 +136,7 @@ class _JobOperator:
 
     _timer = None
     _worker: Worker | None = None
+    _optimizing = False  # the job optimizes after its form factors (progress.py shares the bar)
 
     @classmethod
     def poll(cls, context):
@@ -194,6 +196,16 @@ class _JobOperator:
                 self._worker.thread.join(timeout=30)
         self._cleanup(context)
 
+    @property
+    def _progress_tracker(self) -> StudyProgress:
+        """The job's progress by measured work (engine/progress.py), made at its first report."""
+        tracker = getattr(self, "_tracker", None)
+        if tracker is None:
+            options = self._job.problem.optimizer
+            tracker = self._tracker = StudyProgress(options.max_iterations * options.multi_start,
+                                                    optimizing=self._optimizing)
+        return tracker
+
     def _status_bar(self, context, text):
         if bpy.app.background:
             return
@@ -239,11 +251,13 @@ class _JobOperator:
         st = _status(context)
         stage = data.get("stage", "")
         f = data.get("fraction", 0.0)
-        st.progress = f
-        st.message = {"form_factors": "Form factors"}.get(stage, stage.replace("_", " ").capitalize()) + \
-            f" {100 * f:.0f}%"
+        if stage == "form_factors":
+            state = self._progress_tracker.form_factors(f)
+            st.progress, st.message = state.fraction, state.describe()
+        else:
+            st.message = stage.replace("_", " ").capitalize()
         if self._timer is not None:
-            context.window_manager.progress_update(f * 0.5)
+            context.window_manager.progress_update(st.progress)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
         color_attributes.redraw_viewports()
 
@@ -305,6 +319,7 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
     bl_label = "Optimize"
     bl_options = {"REGISTER", "UNDO"}
     _start_message = "Optimizing..."
+    _optimizing = True
 
     def _make_job(self, context):
         job = job_module.gather(context, optimize=True)
@@ -321,12 +336,14 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         st.objective = data["objective"]
         st.violation = data["violation"]
         st.total_power = data["power"]
-        st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}"
+        state = self._progress_tracker.iteration(data["iteration"], data["objective"], data["violation"])
+        st.progress = state.fraction
+        left = "" if state.seconds_left is None else f", about {format_seconds(state.seconds_left)} left"
+        st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}{left}"
         if data.get("achieved"):
             stats.store_goal_results(bscene, self._job.goal_rows, data["achieved"])
         if self._timer is not None:
-            its = max(int(bscene.radiopt.max_iterations), 1)
-            context.window_manager.progress_update(0.5 + 0.5 * min(data["iteration"] / its, 1.0))
+            context.window_manager.progress_update(state.fraction)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
 
     def _iteration_colors(self, context, data):
