@@ -228,3 +228,30 @@ def test_after_apply_cycles_agrees_with_the_prediction(addon):
     baked = cb.bake_diffuse(meshes, samples=64)
     errors = {n: float(luminance(predicted[n]).mean() / luminance(baked[n]).mean() - 1.0) for n in predicted}
     assert max(abs(e) for e in errors.values()) < 0.05, errors
+
+
+def test_apply_leaves_no_node_tree_on_a_light_that_had_none(addon):
+    """A cos^n spot needs a light node tree and Blender cannot delete one: Apply writes into a copy of the
+    light datablock and Revert puts the untouched original back (no default tree left behind)."""
+    from radioptimization_addon.blender import apply as apply_module
+    from radioptimization_addon.blender import spot_writeback
+
+    spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 50.0, spot_size=math.radians(60))
+    plain = cb.add_light("Plain", "SPOT", (2.5, 0.5, 2.3), 20.0)
+    original = spot.data
+    assert original.node_tree is None and plain.data.node_tree is None
+    rec = apply_module.Recorder()
+    apply_module.apply_spot(spot, 3.0, 12.0, (0.3, 0.0, -1.0), rec)
+    apply_module.set_light_power(plain, 40.0, rec)  # a power alone needs no node tree
+    assert spot.data != original and spot.data.node_tree is not None
+    assert spot_writeback.read_cosn_spot(spot)[1] == pytest.approx(12.0)
+    assert original.node_tree is None and original.energy == 50.0 and original.use_fake_user
+    assert plain.data.node_tree is None and plain.data.energy == pytest.approx(40.0)
+    # Apply again on top: still one copy, and Revert still returns to the original
+    apply_module.apply_spot(spot, 4.0, 20.0, (0.0, 0.3, -1.0), rec)
+    assert len(bpy.data.lights) == 3
+    assert apply_module.revert(rec.steps) == []
+    assert spot.data == original and original.node_tree is None and not original.use_fake_user
+    assert original.energy == 50.0 and "Spot (Radioptimization)" not in bpy.data.lights
+    assert plain.data.energy == pytest.approx(20.0)
+    assert sorted(light.name for light in bpy.data.lights) == sorted([original.name, plain.data.name])

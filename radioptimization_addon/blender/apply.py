@@ -145,6 +145,7 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
 #   {"op": "slot", "object": name, "index": i, "link": "DATA"|"OBJECT", "material": name | null}
 #   {"op": "remove", "id": ["materials", name]}                                   (a copy Apply made)
 #   {"op": "cosn", "object": name, "state": spot_writeback state}                 (see _cosn_backup)
+#   {"op": "light_data", "object": name, "original": light name, "fake_user": b}   (own_light_copy)
 
 
 def _id(ref):
@@ -203,8 +204,8 @@ class Recorder:
             return ("idprop", *step["id"], step["key"])
         if op == "slot":
             return ("slot", step["object"], step["index"])
-        if op == "cosn":
-            return ("cosn", step["object"])
+        if op in ("cosn", "light_data"):
+            return (op, step["object"])
         return (op, *step.get("id", ()), len(step))
 
     def _add(self, step) -> bool:
@@ -467,12 +468,31 @@ def record_light(obj, rec: Recorder) -> None:
         rec.idprop(idblock, key, idblock.get(key) if key in idblock else None)
 
 
+def own_light_copy(obj, rec: Recorder) -> None:
+    """A cos^n spot needs a light node tree, and Blender cannot remove a light's node tree once made
+    (``Light.node_tree`` is read-only; ``use_nodes`` is deprecated from 5.1). So when the light has none,
+    Apply gives the object a copy of its light datablock to write into and keeps the original untouched
+    (with a fake user, so it survives a save); Revert puts the original back and removes the copy. The
+    user's light is never left with a node tree it did not have."""
+    data = obj.data
+    if data.node_tree is not None:
+        return
+    step = {"op": "light_data", "object": obj.name, "original": data.name, "fake_user": bool(data.use_fake_user)}
+    if not rec.step(step):
+        return
+    copy = data.copy()
+    copy.name = f"{data.name} (Radioptimization)"
+    data.use_fake_user = True
+    obj.data = copy
+
+
 def apply_spot(obj, flux: float, exponent: float, direction, rec: Recorder, color=None,
                cone: str | None = None) -> None:
     """Make the light the cos^n spot (flux Φ, exponent n, world direction) via spot_writeback, recording
     everything it changes. ``cone``: 'closest' or 'full' (default: the add-on preference)."""
     from . import preferences, spot_writeback
 
+    own_light_copy(obj, rec)
     record_light(obj, rec)
     cone = cone or preferences.get().spot_cone
     spot_writeback.apply_cosn_spot(obj, float(flux), float(exponent), np.asarray(direction, dtype=float), color,
@@ -531,4 +551,14 @@ def revert(steps: list[dict]) -> list[str]:
             if obj is None:
                 continue
             spot_writeback.restore_state(obj, step["state"])
+        elif op == "light_data":
+            obj, original = bpy.data.objects.get(step["object"]), bpy.data.lights.get(step["original"])
+            if obj is None or original is None:
+                notes.append(f"'{step['object']}': its light data '{step['original']}' not restored")
+                continue
+            copy = obj.data
+            obj.data = original
+            original.use_fake_user = step["fake_user"]
+            if copy is not None and copy != original and copy.users == 0:
+                bpy.data.lights.remove(copy)
     return notes
