@@ -192,3 +192,30 @@ def test_interrupted_run_leaves_no_output(tmp_path, sig):
     assert "interrupted" in rest
     assert not out.exists() and not rep.exists()
     assert list(tmp_path.iterdir()) == [p]  # no temporary files either
+
+
+def test_pictures_without_gpu_noise(tmp_path):
+    """Headless pictures start Blender's GPU module: its failed EGL probes and the render's own log lines
+    are dropped; --quiet leaves stderr without them, and a normal run says once which backend it used."""
+    quiet = run_cli(SAMPLE, "--solve-only", "--images", tmp_path / "q", "--quiet")
+    assert quiet.returncode == 0, quiet.stderr
+    assert "EGL" not in quiet.stderr and "Saved:" not in quiet.stdout + quiet.stderr
+    assert {p.name for p in (tmp_path / "q").iterdir()} == {"before_radiosity.png", "before_illuminance.png"}
+    loud = run_cli(SAMPLE, "--solve-only", "--images", tmp_path / "l")
+    assert loud.returncode == 0, loud.stderr
+    assert "EGL" not in loud.stderr
+    assert len([line for line in loud.stderr.splitlines() if "GPU backend" in line]) == 1
+
+
+def test_the_output_filter_drops_only_the_noise(capfd):
+    from radioptimization_addon.blender.gpu_output import filtered_output
+
+    with filtered_output():
+        os.write(2, b"EGL Error (0x3009): EGL_BAD_MATCH: Arguments are inconsistent\n")
+        os.write(2, b"Error: a real problem\n")
+        os.write(1, b"00:03.722  render           | Saved: '/x/.radiopt-abc.png'\n")
+        os.write(1, b"a line of output\n")
+        os.write(2, b"partial line without newline")
+    out, err = capfd.readouterr()
+    assert err == "Error: a real problem\npartial line without newline"
+    assert out == "a line of output\n"

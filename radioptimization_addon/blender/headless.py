@@ -313,4 +313,14 @@ def _pictures(bscene, study, out_dir: Path, progress: Progress) -> dict[str, Pat
     if study.result is not None:
         out["convergence"] = pics.convergence_chart(study.result.history, out_dir / "convergence.png")
     progress.line(f"wrote {len(out)} pictures to {out_dir}")
+    _backend_line(progress)
     return out
+
+
+def _backend_line(progress: Progress) -> None:
+    """The one line (not with --quiet) saying which GPU backend the pictures used."""
+    from .gpu_output import backend_description
+
+    backend = backend_description()
+    if backend:
+        progress.line(f"pictures: GPU backend {backend}")

@@ -164,8 +164,10 @@ class _RenderSetup:
         return self
 
     def render(self, path: Path) -> None:
+        from .gpu_output import filtered_output
+
         self.bscene.render.filepath = str(path)
-        with bpy.context.temp_override(scene=self.bscene):
+        with filtered_output(), bpy.context.temp_override(scene=self.bscene):  # no GPU start-up noise
             bpy.ops.render.render(write_still=True, scene=self.bscene.name)
 
     def __exit__(self, *exc):
