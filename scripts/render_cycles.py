@@ -11,22 +11,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import bpy
-import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def auto_exposure(scene) -> float:
-    values = []
-    for ob in scene.objects:
-        attr = ob.data.color_attributes.get("Radiosity") if ob.type == "MESH" else None
-        if attr is not None:
-            buf = np.empty(len(attr.data) * 4, dtype=np.float32)
-            attr.data.foreach_get("color", buf)
-            values.append(buf.reshape(-1, 4)[:, :3] @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
-    lum = np.concatenate(values) if values else np.zeros(0)
-    lum = lum[lum > 0]
-    return float(np.log2(0.18 / np.median(lum))) if len(lum) else 0.0
+    from radioptimization_addon.blender.pictures import attribute_exposure_stops
+
+    return attribute_exposure_stops(scene)
 
 
 def main(argv=None) -> int:

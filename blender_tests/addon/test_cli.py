@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("bpy")
@@ -62,7 +63,7 @@ def test_python_form_optimizes_writes_everything_and_leaves_the_input_alone(tmp_
     assert out.is_file() and rep.is_file() and rep.with_suffix(".html").is_file()
     assert {p.name for p in (tmp_path / "img").iterdir()} == {
         "before_radiosity.png", "after_radiosity.png", "before_illuminance.png", "after_illuminance.png",
-        "convergence.png"}
+        "convergence.png", "after_colors.png"}
     from PIL import Image
 
     for png in (tmp_path / "img").iterdir():  # no metadata: Blender would stamp the .blend's path and host
@@ -200,7 +201,8 @@ def test_pictures_without_gpu_noise(tmp_path):
     quiet = run_cli(SAMPLE, "--solve-only", "--images", tmp_path / "q", "--quiet")
     assert quiet.returncode == 0, quiet.stderr
     assert "EGL" not in quiet.stderr and "Saved:" not in quiet.stdout + quiet.stderr
-    assert {p.name for p in (tmp_path / "q").iterdir()} == {"before_radiosity.png", "before_illuminance.png"}
+    assert {p.name for p in (tmp_path / "q").iterdir()} == {"before_radiosity.png", "before_illuminance.png",
+                                                            "before_colors.png"}
     loud = run_cli(SAMPLE, "--solve-only", "--images", tmp_path / "l")
     assert loud.returncode == 0, loud.stderr
     assert "EGL" not in loud.stderr
@@ -219,3 +221,27 @@ def test_the_output_filter_drops_only_the_noise(capfd):
     out, err = capfd.readouterr()
     assert err == "Error: a real problem\npartial line without newline"
     assert out == "a line of output\n"
+
+
+def test_cycles_render_and_the_users_own_mesh_in_the_report(tmp_path):
+    """``images.cycles_samples`` in the spec adds a Cycles render of the result; the pictures also show the
+    scene's own meshes with the Radiosity colours the run wrote; report.html shows both."""
+    from PIL import Image
+
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps({"version": 1, "images": {"cycles_samples": 2}}))
+    rep = tmp_path / "r.json"
+    proc = run_cli(SAMPLE, "--solve-only", "--spec", spec, "--images", tmp_path / "img", "--report", rep, "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("cycles.png", "before_colors.png"):
+        pixels = np.asarray(Image.open(tmp_path / "img" / name).convert("RGB"), dtype=np.float64)
+        assert pixels.shape == (600, 960, 3) and pixels.mean() > 10, name  # a lit room, not a black frame
+    page = rep.with_suffix(".html").read_text()
+    assert "img/cycles.png" in page and "img/before_colors.png" in page
+    assert "Luminaire schedule" in page and " lm" in page
+    r = json.loads(rep.read_text())
+    assert r["lights"] and {"object", "type", "blender_power_W", "flux_lm", "beam_angle_deg"} <= set(r["lights"][0])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"version": 1, "images": {"cycles_samples": 0}}))
+    proc = run_cli(SAMPLE, "--solve-only", "--spec", bad, "--quiet")
+    assert proc.returncode == 2 and "images.cycles_samples: must lie in [1, 65536], got 0" in proc.stderr

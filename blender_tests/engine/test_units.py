@@ -158,3 +158,37 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
     assert len(set(fractions)) >= 5  # it moves during the run, not only at the end
     assert max(np.diff(fractions)) < 0.6  # no jump from a fraction of the bar to done
     assert p.state.seconds_left == 0.0
+
+
+# ---- the spec's objects and images sections ----
+
+
+def test_spec_objects_and_images_sections():
+    from radioptimization_addon.engine.errors import InputError
+    from radioptimization_addon.engine.spec import spec_dict
+
+    data = {"version": 1, "objects": [{"object": "Desk", "surface_class": "horizontal"},
+                                      {"object": "Shelf", "include": False}], "images": {"cycles_samples": 64}}
+    problem = parse_spec(data)
+    assert [(o.object, o.include, o.surface_class) for o in problem.objects] == [
+        ("Desk", True, "horizontal"), ("Shelf", False, "auto")]
+    assert problem.images.cycles_samples == 64
+    again = parse_spec(spec_dict(problem))
+    assert (again.objects, again.images) == (problem.objects, problem.images)
+    base = parse_spec({"version": 1, "objects": [{"object": "Shelf", "surface_class": "wall"},
+                                                 {"object": "Wall", "include": False}],
+                       "images": {"cycles_samples": 8}})
+    merged = parse_spec({"version": 1, "objects": [{"object": "Shelf", "include": False}]}).merged_over(base)
+    assert {o.object: (o.include, o.surface_class) for o in merged.objects} == {
+        "Shelf": (False, "auto"), "Wall": (False, "auto")}  # by object, the spec's entry replacing the .blend's
+    assert merged.images.cycles_samples == 8
+    for bad, needle in (
+            ({"objects": [{"object": "Desk", "surface_class": "floor"}]},
+             r"objects\[0\].surface_class: 'floor' is not one of auto, wall, horizontal, excluded"),
+            ({"objects": [{"object": "Desk", "include": "no"}]}, r"objects\[0\].include: expected true or false"),
+            ({"objects": [{"object": "Desk"}, {"object": "Desk"}]}, r"objects\[1\]: 'Desk' is listed twice"),
+            ({"objects": [{"name": "Desk"}]}, r"objects\[0\].name: unknown key"),
+            ({"images": {"cycles_samples": 0}}, r"images.cycles_samples: must lie in \[1, 65536\], got 0"),
+            ({"images": {"samples": 4}}, r"images.samples: unknown key \(allowed: cycles_samples\)")):
+        with pytest.raises(InputError, match=needle):
+            parse_spec({"version": 1, **bad})

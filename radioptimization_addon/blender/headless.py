@@ -312,8 +312,22 @@ def _pictures(bscene, study, out_dir: Path, progress: Progress) -> dict[str, Pat
         out[f"{label}_radiosity"], out[f"{label}_illuminance"] = radiosity, illum
     if study.result is not None:
         out["convergence"] = pics.convergence_chart(study.result.history, out_dir / "convergence.png")
+    out.update(_own_mesh_pictures(bscene, study, out_dir))
     progress.line(f"wrote {len(out)} pictures to {out_dir}")
     _backend_line(progress)
+    return out
+
+
+def _own_mesh_pictures(bscene, study, out_dir: Path) -> dict[str, Path]:
+    """The user's own meshes with the Radiosity colours the run wrote (after Apply when optimized), and a
+    Cycles render of the result when the spec asks for one (``images.cycles_samples``)."""
+    from . import pictures as pics
+
+    label = "before" if study.result is None else "after"
+    out = {f"{label}_colors": pics.render_own_meshes(bscene, study.model, out_dir / f"{label}_colors.png")}
+    samples = study.design.images.cycles_samples
+    if samples is not None:
+        out["cycles"] = pics.render_cycles(bscene, study.model, out_dir / "cycles.png", samples)
     return out
 
 

@@ -295,3 +295,102 @@ def convergence_chart(history: list[float], path: Path, title: str = "objective"
 
 def luminance_of_elements(model, solution) -> np.ndarray:
     return luminance(model.element_values(solution.radiosity) / np.pi)
+
+
+# ------------------------------------------------------- the user's own meshes: Workbench and Cycles
+
+
+def attribute_exposure_stops(bscene) -> float:
+    """Exposure (stops) that maps the median luminance of the scene's ``Radiosity`` colour attributes
+    to 0.18 (photographic mid grey); 0 without them."""
+    values = []
+    for ob in bscene.objects:
+        attr = ob.data.color_attributes.get("Radiosity") if ob.type == "MESH" else None
+        if attr is not None and len(attr.data):
+            buf = np.empty(len(attr.data) * 4, dtype=np.float32)
+            attr.data.foreach_get("color", buf)
+            values.append(luminance(buf.reshape(-1, 4)[:, :3]))
+    lum = np.concatenate(values) if values else np.zeros(0)
+    lum = lum[lum > 0]
+    return float(np.log2(0.18 / np.median(lum))) if len(lum) else 0.0
+
+
+class _OwnMeshRender:
+    """A render of the scene as the user has it (its own meshes, lights and materials, after Apply):
+    ``engine`` 'BLENDER_WORKBENCH' shows the active colour attribute (``Radiosity``) flat, 'CYCLES' renders
+    the design (CPU, ``samples``, no denoising). Every changed setting is restored on exit."""
+
+    def __init__(self, bscene, model, engine: str, samples: int = 16):
+        self.bscene, self.model, self.engine, self.samples = bscene, model, engine, samples
+
+    def __enter__(self):
+        s = self.bscene
+        r, sh, vs = s.render, s.display.shading, s.view_settings
+        self.saved = dict(
+            engine=r.engine, res=(r.resolution_x, r.resolution_y, r.resolution_percentage), path=r.filepath,
+            fmt=r.image_settings.file_format, light=sh.light, color_type=sh.color_type,
+            view=vs.view_transform, look=vs.look, exposure=vs.exposure, camera=s.camera,
+            stamps={k: getattr(r, k) for k in _stamp_flags(r)},
+            cycles={k: getattr(s.cycles, k) for k in ("device", "samples", "use_denoising")} if hasattr(s, "cycles")
+            else {},
+        )
+        for k in self.saved["stamps"]:
+            setattr(r, k, False)
+        r.engine = self.engine
+        r.resolution_x, r.resolution_y = RESOLUTION
+        r.resolution_percentage = 100
+        r.image_settings.file_format = "PNG"
+        vs.view_transform, vs.look = "Standard", "None"
+        vs.exposure = attribute_exposure_stops(s)
+        if self.engine == "CYCLES":
+            s.cycles.device, s.cycles.samples, s.cycles.use_denoising = "CPU", int(self.samples), False
+        else:
+            sh.light, sh.color_type = "FLAT", "VERTEX"  # the active colour attribute, unshaded
+        self.camera = None
+        if s.camera is None:
+            self.camera = _default_camera(s, self.model)
+            s.collection.objects.link(self.camera)
+            s.camera = self.camera
+        return self
+
+    def render(self, path: Path) -> None:
+        from .gpu_output import filtered_output
+
+        self.bscene.render.filepath = str(path)
+        with filtered_output(), bpy.context.temp_override(scene=self.bscene):
+            bpy.ops.render.render(write_still=True, scene=self.bscene.name)
+
+    def __exit__(self, *exc):
+        s, saved = self.bscene, self.saved
+        if self.camera is not None:
+            cam_data = self.camera.data
+            bpy.data.objects.remove(self.camera, do_unlink=True)
+            bpy.data.cameras.remove(cam_data)
+        r, sh, vs = s.render, s.display.shading, s.view_settings
+        r.engine = saved["engine"]
+        r.resolution_x, r.resolution_y, r.resolution_percentage = saved["res"]
+        r.filepath, r.image_settings.file_format = saved["path"], saved["fmt"]
+        sh.light, sh.color_type = saved["light"], saved["color_type"]
+        vs.view_transform, vs.look, vs.exposure = saved["view"], saved["look"], saved["exposure"]
+        s.camera = saved["camera"]
+        for k, v in saved["stamps"].items():
+            setattr(r, k, v)
+        for k, v in saved["cycles"].items():
+            setattr(s.cycles, k, v)
+        return False
+
+
+def render_own_meshes(bscene, model, path: Path) -> Path:
+    """The scene's own meshes with their ``Radiosity`` colour attribute (what the user got), Workbench."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _OwnMeshRender(bscene, model, "BLENDER_WORKBENCH") as setup:
+        _render_to(setup, path)
+    return path
+
+
+def render_cycles(bscene, model, path: Path, samples: int) -> Path:
+    """A Cycles render (CPU, ``samples`` samples) of the scene as it is, e.g. after Apply."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _OwnMeshRender(bscene, model, "CYCLES", samples) as setup:
+        _render_to(setup, path)
+    return path
