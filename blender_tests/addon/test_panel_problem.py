@@ -308,3 +308,25 @@ def test_a_textured_reflector_is_refused_and_apply_counts_what_it_applied(addon)
     assert count == 1 and len(notes) == 1 and "'South'" in notes[0] and "not applied" in notes[0]
     new_north = objs["North"].active_material.node_tree.nodes["Diffuse BSDF"].inputs["Color"].default_value[:3]
     np.testing.assert_allclose(new_north, old * 0.5, rtol=1e-6)
+
+
+def test_the_design_is_shown_in_the_users_quantities(addon):
+    from radioptimization_addon.blender.panel import design_lines
+    from radioptimization_addon.blender.stats import store_variables
+    from radioptimization_addon.engine import light_units
+    from radioptimization_addon.engine.results import VariableResult
+
+    lamp = cb.add_light("Lamp", "POINT", (1.5, 1.5, 2.0), 100.0)
+    spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 50.0)
+    lamp.radiopt.role, spot.radiopt.role, spot.radiopt.spot_free_exponent = "EMITTER", "SPOT", True
+    t = math.radians(10)
+    store_variables(addon, [
+        VariableResult("Lamp", "power", 40.0, 100.0, 0.0, 500.0, "W"),
+        VariableResult("Spot", "power", 2.0, 1.0, 0.0, 10.0, "W", cosn_spot=True),
+        VariableResult("Spot", "direction", [math.sin(t), 0.0, -math.cos(t)], [0.0, 0.0, -1.0], None, 30.0, "deg"),
+        VariableResult("Spot", "exponent", 8.0, 2.0, 1.0, 50.0)])
+    assert design_lines(addon, lamp) == ["Power 100 → 40 W (27,320 lm)"]  # 683 lm/W, white
+    assert design_lines(addon, spot) == [
+        "Flux 1,366 lm: Blender Power 36 W",  # Φ = 2 W: 683·2 lm, P = 2(n+1)Φ at n = 8
+        "Aim turned 10.0° from the start (at most 30°)",
+        f"Beam {light_units.beam_angle_deg(2.0):.1f}° → {light_units.beam_angle_deg(8.0):.1f}° (n = 8)"]

@@ -4,6 +4,7 @@ weights, actions, live status and the active object's statistics."""
 from __future__ import annotations
 
 import bpy
+import numpy as np
 
 from ..engine import light_units
 from ..engine.photometry import LUMINOUS_EFFICACY
@@ -73,6 +74,47 @@ def _cosn_flux_bounds(col, obj) -> None:
         n = light_exponent(obj)
         sub.label(text=f"Blender Power {light_units.cosn_blender_power(p.power_min, n):.4g} – "
                        f"{light_units.cosn_blender_power(p.power_max, n):.4g} W")
+
+
+def design_lines(bscene, obj) -> list[str]:
+    """The last optimized design's values for ``obj``, each in the quantity the user sees: a light's
+    Blender Power (W) or an emissive mesh's strength with the lumens beside, a cos^n spot's flux in lm,
+    the angle a spot's aim turned from the start, its beam angle (and n), a reflectance."""
+    rows = [r for r in bscene.radiopt.result if r.object == obj.name]
+    exponent = next((r.value for r in rows if r.variable == "exponent"), None)
+    lines = []
+    for r in rows:
+        if r.variable == "power":
+            per = lumens_per_unit(obj, None if obj.type == "LIGHT" else _cached_flux_per_strength(obj))
+            lm = "" if per is None else f" ({r.value * per:,.0f} lm)"
+            if obj.type != "LIGHT":
+                lines.append(f"Strength {r.before:.4g} → {r.value:.4g}{lm}")
+            elif spot_is_cosn(obj.radiopt):
+                n = exponent if exponent is not None else light_exponent(obj)
+                lines.append(f"Flux {r.value * (per or 0):,.0f} lm: Blender Power "
+                             f"{light_units.cosn_blender_power(r.value, n):.4g} W")
+            else:
+                lines.append(f"Power {r.before:.4g} → {r.value:.4g} W{lm}")
+        elif r.variable == "direction":
+            a, b = np.array(r.before_vector[:]), np.array(r.vector[:])
+            turned = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), float(a @ b)))
+            lines.append(f"Aim turned {turned:.1f}° from the start (at most {r.max:g}°)")
+        elif r.variable == "exponent":
+            lines.append(f"Beam {light_units.beam_angle_deg(max(r.before, 1.0)):.1f}° → "
+                         f"{light_units.beam_angle_deg(max(r.value, 1.0)):.1f}° (n = {r.value:.3g})")
+        elif r.variable == "reflectance":
+            lines.append(f"Reflectance {r.before:.3g} → {r.value:.3g}")
+    return lines
+
+
+def _design_rows(layout, bscene, obj) -> None:
+    lines = design_lines(bscene, obj)
+    if lines:
+        box = layout.box()
+        box.label(text="Optimized design", icon="LIGHT")
+        col = box.column(align=True)
+        for line in lines:
+            col.label(text=line)
 
 
 class RADIOPT_PT_main(_Panel, bpy.types.Panel):
@@ -182,6 +224,7 @@ class RADIOPT_PT_object(_Panel, bpy.types.Panel):
                 col.label(text=f"Beam {light_units.beam_angle_deg(light_exponent(obj)):.1f}° (half peak)")
         if obj.type != "LIGHT":
             col.prop(p, "surface_class")
+        _design_rows(layout, context.scene, obj)
         if p.has_stats:
             box = layout.box()
             box.label(text="Last result", icon="INFO")
