@@ -115,6 +115,32 @@ def _default_camera(bscene, model):
     return cam
 
 
+def _camera_if_none(bscene, model):
+    """A default camera made the scene's camera when it has none (returned, for ``_remove_camera``)."""
+    if bscene.camera is not None:
+        return None
+    camera = _default_camera(bscene, model)
+    bscene.collection.objects.link(camera)
+    bscene.camera = camera
+    return camera
+
+
+def _remove_camera(camera) -> None:
+    if camera is not None:
+        cam_data = camera.data
+        bpy.data.objects.remove(camera, do_unlink=True)
+        bpy.data.cameras.remove(cam_data)
+
+
+def _render_still(bscene, path: Path) -> None:
+    """Render the scene to ``path``, without Blender's GPU start-up noise (gpu_output.py)."""
+    from .gpu_output import filtered_output
+
+    bscene.render.filepath = str(path)
+    with filtered_output(), bpy.context.temp_override(scene=bscene):
+        bpy.ops.render.render(write_still=True, scene=bscene.name)
+
+
 def _stamp_flags(render) -> list[str]:
     """The render settings that write metadata (file name, host, date, ...) into the image."""
     return [k for k in dir(render) if k.startswith("use_stamp") and isinstance(getattr(render, k), bool)]
@@ -156,27 +182,16 @@ class _RenderSetup:
             ob.hide_render = True
         self.picture = PictureMesh(self.model, float(s.unit_settings.scale_length) or 1.0)
         s.collection.objects.link(self.picture.object)
-        self.camera = None
-        if s.camera is None:
-            self.camera = _default_camera(s, self.model)
-            s.collection.objects.link(self.camera)
-            s.camera = self.camera
+        self.camera = _camera_if_none(s, self.model)
         return self
 
     def render(self, path: Path) -> None:
-        from .gpu_output import filtered_output
-
-        self.bscene.render.filepath = str(path)
-        with filtered_output(), bpy.context.temp_override(scene=self.bscene):  # no GPU start-up noise
-            bpy.ops.render.render(write_still=True, scene=self.bscene.name)
+        _render_still(self.bscene, path)
 
     def __exit__(self, *exc):
         s, saved = self.bscene, self.saved
         self.picture.remove()
-        if self.camera is not None:
-            cam_data = self.camera.data
-            bpy.data.objects.remove(self.camera, do_unlink=True)
-            bpy.data.cameras.remove(cam_data)
+        _remove_camera(self.camera)
         r, sh, vs = s.render, s.display.shading, s.view_settings
         r.engine = saved["engine"]
         r.resolution_x, r.resolution_y, r.resolution_percentage = saved["res"]
@@ -346,26 +361,14 @@ class _OwnMeshRender:
             s.cycles.device, s.cycles.samples, s.cycles.use_denoising = "CPU", int(self.samples), False
         else:
             sh.light, sh.color_type = "FLAT", "VERTEX"  # the active colour attribute, unshaded
-        self.camera = None
-        if s.camera is None:
-            self.camera = _default_camera(s, self.model)
-            s.collection.objects.link(self.camera)
-            s.camera = self.camera
+        self.camera = _camera_if_none(s, self.model)
         return self
 
-    def render(self, path: Path) -> None:
-        from .gpu_output import filtered_output
-
-        self.bscene.render.filepath = str(path)
-        with filtered_output(), bpy.context.temp_override(scene=self.bscene):
-            bpy.ops.render.render(write_still=True, scene=self.bscene.name)
+    render = _RenderSetup.render
 
     def __exit__(self, *exc):
         s, saved = self.bscene, self.saved
-        if self.camera is not None:
-            cam_data = self.camera.data
-            bpy.data.objects.remove(self.camera, do_unlink=True)
-            bpy.data.cameras.remove(cam_data)
+        _remove_camera(self.camera)
         r, sh, vs = s.render, s.display.shading, s.view_settings
         r.engine = saved["engine"]
         r.resolution_x, r.resolution_y, r.resolution_percentage = saved["res"]

@@ -10,7 +10,9 @@
 
 Units: powers are what the user types in Blender (light power in W, emission strength of an emissive
 mesh; for a spot whose direction or exponent is free, the spot's flux Φ in W, design.md §2); the
-element size is in scene units (the problem's in metres).
+element size is in scene units (the problem's in metres). Include and Surface Class map to the
+problem's ``objects`` (ObjectSetting). ``panel_words`` turns the problem's JSON paths in messages into
+the panel's words (object, role, field).
 """
 
 from __future__ import annotations

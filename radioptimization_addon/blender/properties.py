@@ -3,8 +3,10 @@ free variables) and ``Scene.radiopt`` (objective terms, design goals, meshing, o
 last result and the values Apply replaced).
 
 Units: powers are what the user types in Blender (light power in W, emission strength of an emissive
-mesh; for a spot whose direction or exponent is free, the spot's flux Φ in W, design.md §2);
-reflectances are diffuse albedos 0..0.98; goal values are in the unit of their quantity. The
+mesh; for a spot whose direction or exponent is free, the spot's flux Φ in W, design.md §2), shown
+with their lumens; ``flux_*_lm`` and ``beam_angle_*`` are views (get/set) of a cos^n spot's flux bounds
+in lm and of its exponent bounds as beam angles (full angle at half peak, degrees); reflectances are
+diffuse albedos 0..0.98; goal values are in the unit of their quantity. The
 vocabularies (terms, quantities, stats, operators, methods), the unit table and every hard limit come
 from engine/problem.py; the lists below only add the panel's labels.
 """
