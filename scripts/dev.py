@@ -32,6 +32,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import tomllib
 from dataclasses import dataclass
@@ -151,12 +152,42 @@ def ensure_venv(line: Line, deps: list[str]) -> bool:
     return True
 
 
-def run(*cmd: str | Path) -> int:
-    """Run a command from the repo root and return its exit code. One OpenBLAS thread unless set: the
-    engine runs its own threads, and BLAS threads competing for the cores slow it down ~2x (measured)."""
+def _env() -> dict[str, str]:
+    """One OpenBLAS thread unless set: the engine runs its own threads, and BLAS threads competing for the
+    cores slow it down ~2x (measured)."""
     env = dict(os.environ)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env).returncode
+    return env
+
+
+def run(*cmd: str | Path) -> int:
+    """Run a command from the repo root and return its exit code."""
+    return subprocess.run([str(c) for c in cmd], cwd=ROOT, env=_env()).returncode
+
+
+def run_side_by_side(commands: list[list[str | Path]]) -> list[tuple[int, float]]:
+    """Run the commands at the same time from the repo root: the first one's output streams, the others'
+    is kept in a temporary file each and printed, whole and in order, once they end. Returns each
+    command's exit code and seconds. The lines' test runs spend most of their time in one core each
+    (Blender start-up, Python), so side by side they take about the time of the longer one."""
+    start = time.monotonic()
+    procs, logs = [], []
+    for i, cmd in enumerate(commands):
+        log_file = None if i == 0 else tempfile.TemporaryFile(mode="w+b")
+        logs.append(log_file)
+        procs.append(subprocess.Popen([str(c) for c in cmd], cwd=ROOT, env=_env(), stdout=log_file,
+                                      stderr=subprocess.STDOUT if log_file else None))
+    results = []
+    for proc, log_file in zip(procs, logs, strict=True):
+        code = proc.wait()
+        results.append((code, time.monotonic() - start))
+        if log_file is not None:
+            sys.stdout.flush()
+            log_file.seek(0)
+            shutil.copyfileobj(log_file, sys.stdout.buffer)
+            sys.stdout.buffer.flush()
+            log_file.close()
+    return results
 
 
 def bpy_version(line: Line) -> str:
@@ -203,17 +234,21 @@ def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
         lint = run(ready[0].venv_python, "-m", "ruff", "check", ".")
         summary.append(f"ruff: {'passed' if lint == 0 else f'FAILED (exit {lint})'}")
         failed |= lint != 0
+    # Every line's pytest at once, each with its own temporary folder (pytest's default one is shared).
+    commands = []
     for line in ready:
         log(f"pytest on Python {line.python} (bpy {bpy_version(line)}, {line.venv.name}) "
-            f"{' '.join(line.pytest_args)}".rstrip())
-        start = time.monotonic()
-        code = run(line.venv_python, "-m", "pytest", *line.pytest_args, *args)
+            f"{' '.join(line.pytest_args)}".rstrip() + ("" if line is ready[0] else ": output follows when it ends"))
+        basetemp = Path(tempfile.gettempdir()) / f"radiopt-pytest-{os.getpid()}-py{line.python}"
+        commands.append([line.venv_python, "-m", "pytest", f"--basetemp={basetemp}", *line.pytest_args, *args])
+    for line, (code, seconds) in zip(ready, run_side_by_side(commands), strict=True):
         failed |= code != 0
         given = [*line.pytest_args, *args]  # a later -m of yours overrides the line's
         only = f", pytest {' '.join(given)}" if given else ""
         summary.append(f"Python {line.python} (bpy {bpy_version(line)}, Blender {line.blender}{only}): "
-                       f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'} "
-                       f"in {time.monotonic() - start:.0f} s")
+                       f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'} in {seconds:.0f} s")
+    for command in commands:
+        shutil.rmtree(str(command[3]).removeprefix("--basetemp="), ignore_errors=True)
     if missing:
         summary += missing
         # A developer without Python 3.13 still gets the 3.11 results; CI must run both.
