@@ -10,8 +10,9 @@ The project supports two Blender lines, one Python version each ([[tool.radiopti
 pyproject.toml): Python 3.11 (bpy 5.0.1, venv `.venv`) and Python 3.13 (bpy 5.3.1, venv `.venv-py313`).
 Every command first makes sure the venvs it needs exist and hold [project].dependencies (pip picks each
 line's pins by their python_version markers) plus the dev tools, then runs the work with each venv's
-interpreter. `test` runs ruff once and pytest once per line (with the line's `pytest_args`, then yours),
-and ends with a summary naming every line and whether it ran; `--line X.Y` (repeatable) limits it.
+interpreter. `test` runs ruff once and pytest once per line, the lines side by side (with the line's
+`pytest_args`, then yours), and ends with a summary naming every line and whether it ran; `--line X.Y`
+(repeatable) limits it.
 
 Finding the interpreter of line X.Y, first hit wins (never a fixed path of one machine):
   1. $RADIOPT_PYTHON_X_Y (e.g. RADIOPT_PYTHON_3_13=/path/to/python3.13);
