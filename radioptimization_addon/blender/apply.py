@@ -88,7 +88,8 @@ def stored_plan(bscene) -> DesignPlan:
 
 def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
     """Write the design into the scene, recording the replaced values (one Recorder, so Apply after Apply
-    still reverts to the original). Returns (notes, number of objects changed)."""
+    still reverts to the original). Returns (notes, number of light sources and reflectors changed:
+    what was not applied is in the notes, not in the count)."""
     from . import spot_writeback
 
     notes: list[str] = []
@@ -117,7 +118,8 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
         elif light.kind == "emissive":
             before = planned.before or 0.0
             ratio = light.strength / before if before else 0.0
-            apply_emission(obj, ratio, rec, notes, value=None if before else light.strength)
+            if not apply_emission(obj, ratio, rec, notes, value=None if before else light.strength):
+                continue
         else:
             if obj.type != "LIGHT":
                 notes.append(f"'{name}' is no longer a light; its result is not applied")
@@ -129,8 +131,8 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
         if obj is None:
             notes.append(f"'{refl.object}' no longer exists; its reflectance is not applied")
             continue
-        apply_reflectance(obj, refl.scale, rec, notes)
-        count += 1
+        if apply_reflectance(obj, refl.scale, rec, notes):
+            count += 1
     save_backup(bscene, rec.steps)
     return notes, count
 
@@ -143,6 +145,7 @@ def apply_plan(bscene, plan: DesignPlan) -> tuple[list[str], int]:
 #   {"op": "slot", "object": name, "index": i, "link": "DATA"|"OBJECT", "material": name | null}
 #   {"op": "remove", "id": ["materials", name]}                                   (a copy Apply made)
 #   {"op": "cosn", "object": name, "state": spot_writeback state}                 (see _cosn_backup)
+#   {"op": "light_data", "object": name, "original": light name, "fake_user": b}   (own_light_copy)
 
 
 def _id(ref):
@@ -201,8 +204,8 @@ class Recorder:
             return ("idprop", *step["id"], step["key"])
         if op == "slot":
             return ("slot", step["object"], step["index"])
-        if op == "cosn":
-            return ("cosn", step["object"])
+        if op in ("cosn", "light_data"):
+            return (op, step["object"])
         return (op, *step.get("id", ()), len(step))
 
     def _add(self, step) -> bool:
@@ -348,8 +351,30 @@ def _escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
-def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> None:
-    """Scale every base colour of the object's (single-user) materials by ``ratio``, keeping the hue."""
+def reflectance_blocker(obj) -> str | None:
+    """Why a free reflectance of ``obj`` could not be applied, or None: Apply scales base colours that are
+    values (or an RGB node); a base colour that comes from a texture or another node is refused when the
+    role is set rather than optimized and then left out (the choice documented in the README)."""
+    for slot in obj.material_slots:
+        mat = slot.material
+        if mat is None:
+            continue
+        for _node, socket in _color_sockets(mat):
+            if socket.is_linked:
+                src = socket.links[0].from_node
+                if src.bl_idname != "ShaderNodeRGB":
+                    return (f"the base colour of material '{mat.name}' comes from '{src.name}' "
+                            f"({src.bl_label or src.bl_idname}), which Apply cannot scale")
+    return None
+
+
+def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> bool:
+    """Scale every base colour of the object's (single-user) materials by ``ratio``, keeping the hue.
+    Returns whether it changed anything."""
+    blocker = reflectance_blocker(obj)
+    if blocker is not None:
+        notes.append(f"'{obj.name}': {blocker}; its reflectance is not applied")
+        return False
     mats = single_user_materials(obj, rec)
     if not mats:
         mats = [_default_material(obj, rec)]
@@ -379,9 +404,10 @@ def apply_reflectance(obj, ratio: float, rec: Recorder, notes: list[str]) -> Non
                 notes.append(f"material '{mat.name}': base colour clamped to {MAX_CHANNEL}")
             new[:3] = np.clip(scaled, 0.0, MAX_CHANNEL)
             rec.set(mat, path, new.tolist())
+    return True
 
 
-def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: float | None = None) -> None:
+def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: float | None = None) -> bool:
     """Scale the emission strength of the object's (single-user) emissive materials by ``ratio``
     (or set it to ``value`` when the strength was 0 before)."""
     done = False
@@ -401,6 +427,7 @@ def apply_emission(obj, ratio: float, rec: Recorder, notes: list[str], value: fl
             done = True
     if not done:
         notes.append(f"'{obj.name}': no emission strength input found; its power is not applied")
+    return done
 
 
 # -------------------------------------------------------------------------------------------- lights
@@ -443,12 +470,31 @@ def record_light(obj, rec: Recorder) -> None:
         rec.idprop(idblock, key, idblock.get(key) if key in idblock else None)
 
 
+def own_light_copy(obj, rec: Recorder) -> None:
+    """A cos^n spot needs a light node tree, and Blender cannot remove a light's node tree once made
+    (``Light.node_tree`` is read-only; ``use_nodes`` is deprecated from 5.1). So when the light has none,
+    Apply gives the object a copy of its light datablock to write into and keeps the original untouched
+    (with a fake user, so it survives a save); Revert puts the original back and removes the copy. The
+    user's light is never left with a node tree it did not have."""
+    data = obj.data
+    if data.node_tree is not None:
+        return
+    step = {"op": "light_data", "object": obj.name, "original": data.name, "fake_user": bool(data.use_fake_user)}
+    if not rec.step(step):
+        return
+    copy = data.copy()
+    copy.name = f"{data.name} (Radioptimization)"
+    data.use_fake_user = True
+    obj.data = copy
+
+
 def apply_spot(obj, flux: float, exponent: float, direction, rec: Recorder, color=None,
                cone: str | None = None) -> None:
     """Make the light the cos^n spot (flux Φ, exponent n, world direction) via spot_writeback, recording
     everything it changes. ``cone``: 'closest' or 'full' (default: the add-on preference)."""
     from . import preferences, spot_writeback
 
+    own_light_copy(obj, rec)
     record_light(obj, rec)
     cone = cone or preferences.get().spot_cone
     spot_writeback.apply_cosn_spot(obj, float(flux), float(exponent), np.asarray(direction, dtype=float), color,
@@ -507,4 +553,14 @@ def revert(steps: list[dict]) -> list[str]:
             if obj is None:
                 continue
             spot_writeback.restore_state(obj, step["state"])
+        elif op == "light_data":
+            obj, original = bpy.data.objects.get(step["object"]), bpy.data.lights.get(step["original"])
+            if obj is None or original is None:
+                notes.append(f"'{step['object']}': its light data '{step['original']}' not restored")
+                continue
+            copy = obj.data
+            obj.data = original
+            original.use_fake_user = step["fake_user"]
+            if copy is not None and copy != original and copy.users == 0:
+                bpy.data.lights.remove(copy)
     return notes

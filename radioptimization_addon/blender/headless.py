@@ -35,12 +35,13 @@ from ..engine.errors import InputError, one_line
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
 from ..engine.problem import DesignProblem, check_scene
+from ..engine.progress import StudyProgress, format_seconds
 from ..engine.study import object_table, run_study
 from . import apply as apply_module
 from . import color_attributes, output_files
 from . import job as job_module
 from .extract import extract_scene
-from .problem_properties import problem_from_scene
+from .problem_properties import check_applicable, object_settings_to_scene, problem_from_scene
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 PAUSE_ENV, RESUME_ENV = "RADIOPTIMIZE_TEST_PAUSE", "RADIOPTIMIZE_TEST_RESUME"
@@ -94,12 +95,18 @@ def test_pause(stage: str) -> None:
 
 
 class Progress:
-    """Progress lines on stderr: a percentage while form factors are computed, one line per iteration."""
+    """Progress lines on stderr: a percentage while form factors are computed, one line per iteration
+    with the time left estimated from the convergence (engine/progress.py)."""
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.t0 = time.perf_counter()
         self._last = -1
+        self.tracker = StudyProgress()
+
+    def start(self, problem: DesignProblem, optimizing: bool) -> None:
+        options = problem.optimizer
+        self.tracker = StudyProgress(options.max_iterations * options.multi_start, optimizing=optimizing)
 
     def line(self, text: str) -> None:
         if not self.quiet:
@@ -107,6 +114,8 @@ class Progress:
 
     def stage(self, stage: str, fraction: float) -> None:
         test_pause(stage)
+        if stage == "form_factors":
+            self.tracker.form_factors(fraction)
         pct = int(fraction * 100)
         if self.quiet or pct == self._last or (pct % 10 and pct != 100):
             return
@@ -115,8 +124,10 @@ class Progress:
 
     def iteration(self, info) -> None:
         test_pause("optimize")
+        state = self.tracker.iteration(info.iteration, info.objective, info.worst_violation)
+        left = "" if state.seconds_left is None else f"  about {format_seconds(state.seconds_left)} left"
         self.line(f"iteration {info.iteration:4d}  objective {info.objective: .6g}  "
-                  f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s")
+                  f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s{left}")
 
 
 def _input_path(args) -> Path:
@@ -152,6 +163,17 @@ def ensure_registered() -> None:
         register()
 
 
+def _spec_over_objects(bscene, override: DesignProblem | None, spec_path: str | None) -> None:
+    """The spec's objects' Include and Surface Class written into the opened scene before extraction
+    (the input file itself is never saved)."""
+    if override is None:
+        return
+    try:
+        object_settings_to_scene(bscene, override.objects)
+    except InputError as exc:
+        raise InputError(f"{output_files.quoted_path(Path(spec_path).name)}: {exc}") from None
+
+
 def _problem_for(bscene, engine_scene, spec_path: str | None, override: DesignProblem | None) -> DesignProblem:
     try:
         base, _ = problem_from_scene(bscene, engine_scene)
@@ -161,16 +183,21 @@ def _problem_for(bscene, engine_scene, spec_path: str | None, override: DesignPr
         return base
     try:  # paths in messages refer to the spec file's own lists
         check_scene(override, engine_scene)
+        check_applicable(override)
     except InputError as exc:
         raise InputError(f"{Path(spec_path).name}: {exc}") from None
     return override.merged_over(base)
 
 
-def picture_names(solve_only: bool) -> list[str]:
-    """The PNGs ``--images`` receives (see ``_pictures``)."""
+def picture_names(solve_only: bool, cycles: bool = False) -> list[str]:
+    """The PNGs ``--images`` receives (see ``_pictures``): the element-mesh pictures of each state, the
+    convergence chart, the user's own meshes with the colours written, and the Cycles render if asked."""
     labels = ("before",) if solve_only else ("before", "after")
     names = [f"{label}_{kind}.png" for label in labels for kind in ("radiosity", "illuminance")]
-    return names if solve_only else [*names, "convergence.png"]
+    if not solve_only:
+        names.append("convergence.png")
+    names.append(f"{labels[-1]}_colors.png")
+    return [*names, "cycles.png"] if cycles else names
 
 
 def run(argv: list[str]) -> int:
@@ -190,10 +217,14 @@ def run(argv: list[str]) -> int:
         if args.spec is not None and not Path(args.spec).is_file():
             what = "is not a regular file" if os.path.exists(args.spec) else "no such file"
             raise InputError(f"--spec {output_files.quoted_path(args.spec)}: {what}")
+        # The spec is read first (bad JSON is refused before anything else) and says whether a Cycles
+        # render is among the pictures.
+        override = spec_module.load_spec(args.spec) if args.spec is not None else None
+        cycles = override is not None and override.images.cycles_samples is not None
         outputs = output_files.plan_outputs(
             input_path=input_path, spec_path=args.spec, out=args.out, report=args.report, images=args.images,
-            picture_names=picture_names(args.solve_only), overwrite_input=args.overwrite_input)
-        return _run(args, progress, input_path, outputs)
+            picture_names=picture_names(args.solve_only, cycles), overwrite_input=args.overwrite_input)
+        return _run(args, progress, input_path, outputs, override)
     except InputError as exc:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -239,15 +270,16 @@ def _raise_interrupted(signum, frame):
     raise Interrupted()
 
 
-def _run(args, progress: Progress, input_path: Path, outputs: output_files.OutputPlan) -> int:
+def _run(args, progress: Progress, input_path: Path, outputs: output_files.OutputPlan,
+         override: DesignProblem | None) -> int:
     t_start = time.perf_counter()
-    override = spec_module.load_spec(args.spec) if args.spec is not None else None  # bad JSON: before opening
     if args.input:
         _open_input(input_path)
     out_path = Path(os.path.abspath(args.out)) if args.out else None
 
     ensure_registered()
     bscene = bpy.context.scene
+    _spec_over_objects(bscene, override, args.spec)
     t0 = time.perf_counter()
     engine_scene, warnings = extract_scene(bpy.context)
     t_extract = time.perf_counter() - t0
@@ -257,6 +289,7 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
         raise InputError(f"{output_files.quoted_path(input_path.name)}: the scene has no renderable mesh objects")
     problem = _problem_for(bscene, engine_scene, args.spec, override)
     before_raw = job_module.raw_strengths(bscene, engine_scene)
+    progress.start(problem, optimizing=not args.solve_only)
 
     study = run_study(engine_scene, problem, progress=progress.stage, on_iteration=progress.iteration,
                       solve_only=args.solve_only)
@@ -292,6 +325,7 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
     pictures = {}
     if args.images:
         pictures = _pictures(bscene, study, Path(os.path.abspath(args.images)), outputs)
+        _backend_line(progress)
         test_pause("writing")
     report_path = None
     if args.report:
@@ -311,9 +345,11 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
             seconds=seconds, baseline=study.baseline.as_dict(), result=res,
             objects=object_table(model, study.final_solution, perception),
             variables=report_module.variable_rows(study.variables),
-            constraints=report_module.goal_rows(study.final.goals),
+            constraints=report_module.goal_rows(study.final.goals, study.uniformity),
+            lights=report_module.light_rows(study.luminaires),
             warnings=list(warnings) + study.warnings,
-            extra={"baseline_constraints": report_module.goal_rows(study.baseline.goals), "seed": problem.seed},
+            extra={"baseline_constraints": report_module.goal_rows(
+                study.baseline.goals, lambda g: study.uniformity(g, study.baseline_solution)), "seed": problem.seed},
         )
         outputs.temp_for(report_path).write_text(report_module.dumps(rep), encoding="utf-8")
         html_path = report_path.with_suffix(".html")
@@ -354,4 +390,30 @@ def _pictures(bscene, study, out_dir: Path, outputs: output_files.OutputPlan) ->
     if study.result is not None:
         pics.convergence_chart(study.result.history, outputs.temp_for(out_dir / "convergence.png"))
         out["convergence"] = out_dir / "convergence.png"
+    out.update(_own_mesh_pictures(bscene, study, out_dir, outputs))
     return out
+
+
+def _own_mesh_pictures(bscene, study, out_dir: Path, outputs: output_files.OutputPlan) -> dict[str, Path]:
+    """The user's own meshes with the Radiosity colours the run wrote (after Apply when optimized), and a
+    Cycles render of the result when the spec asks for one (``images.cycles_samples``), each rendered to
+    its temporary name; returns the final paths."""
+    from . import pictures as pics
+
+    label = "before" if study.result is None else "after"
+    out = {f"{label}_colors": out_dir / f"{label}_colors.png"}
+    pics.render_own_meshes(bscene, study.model, outputs.temp_for(out[f"{label}_colors"]))
+    samples = study.design.images.cycles_samples
+    if samples is not None:
+        out["cycles"] = out_dir / "cycles.png"
+        pics.render_cycles(bscene, study.model, outputs.temp_for(out["cycles"]), samples)
+    return out
+
+
+def _backend_line(progress: Progress) -> None:
+    """The one line (not with --quiet) saying which GPU backend the pictures used."""
+    from .gpu_output import backend_description
+
+    backend = backend_description()
+    if backend:
+        progress.line(f"pictures: GPU backend {backend}")

@@ -18,6 +18,7 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 from ..engine import spec as spec_module
 from ..engine.errors import Cancelled, InputError
 from ..engine.problem import check_scene
+from ..engine.progress import StudyProgress, format_seconds
 from ..engine.study import StudyDriver
 from . import apply as apply_module
 from . import color_attributes, live_preview, stats
@@ -121,7 +122,7 @@ def _finish_baseline(op, context, job, out) -> None:
         " (model reused)" if out["reused"] else "")
     if props.use_attribute_colors:
         color_attributes.show_attribute_colors()
-    _report_lines(op, "WARNING", job.warnings + model.warnings)
+    _report_lines(op, "WARNING", [job.panel_words(w) for w in job.warnings + model.warnings])
     _report_lines(op, "INFO", notes)
     op.report({"INFO"}, st.message)
 
@@ -135,6 +136,7 @@ class _JobOperator:
 
     _timer = None
     _worker: Worker | None = None
+    _optimizing = False  # the job optimizes after its form factors (progress.py shares the bar)
 
     @classmethod
     def poll(cls, context):
@@ -194,6 +196,16 @@ class _JobOperator:
                 self._worker.thread.join(timeout=30)
         self._cleanup(context)
 
+    @property
+    def _progress_tracker(self) -> StudyProgress:
+        """The job's progress by measured work (engine/progress.py), made at its first report."""
+        tracker = getattr(self, "_tracker", None)
+        if tracker is None:
+            options = self._job.problem.optimizer
+            tracker = self._tracker = StudyProgress(options.max_iterations * options.multi_start,
+                                                    optimizing=self._optimizing)
+        return tracker
+
     def _status_bar(self, context, text):
         if bpy.app.background:
             return
@@ -239,11 +251,13 @@ class _JobOperator:
         st = _status(context)
         stage = data.get("stage", "")
         f = data.get("fraction", 0.0)
-        st.progress = f
-        st.message = {"form_factors": "Form factors"}.get(stage, stage.replace("_", " ").capitalize()) + \
-            f" {100 * f:.0f}%"
+        if stage == "form_factors":
+            state = self._progress_tracker.form_factors(f)
+            st.progress, st.message = state.fraction, state.describe()
+        else:
+            st.message = stage.replace("_", " ").capitalize()
         if self._timer is not None:
-            context.window_manager.progress_update(f * 0.5)
+            context.window_manager.progress_update(st.progress)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
         color_attributes.redraw_viewports()
 
@@ -256,6 +270,7 @@ class _JobOperator:
     def _end(self, context, msg):
         if msg.kind == "error":
             if msg.data.get("user"):
+                msg.data["message"] = self._job.panel_words(msg.data["message"])
                 self.report({"ERROR"}, msg.data["message"])
             else:
                 print(msg.data.get("traceback", ""))
@@ -304,6 +319,7 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
     bl_label = "Optimize"
     bl_options = {"REGISTER", "UNDO"}
     _start_message = "Optimizing..."
+    _optimizing = True
 
     def _make_job(self, context):
         job = job_module.gather(context, optimize=True)
@@ -320,12 +336,14 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         st.objective = data["objective"]
         st.violation = data["violation"]
         st.total_power = data["power"]
-        st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}"
+        state = self._progress_tracker.iteration(data["iteration"], data["objective"], data["violation"])
+        st.progress = state.fraction
+        left = "" if state.seconds_left is None else f", about {format_seconds(state.seconds_left)} left"
+        st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}{left}"
         if data.get("achieved"):
             stats.store_goal_results(bscene, self._job.goal_rows, data["achieved"])
         if self._timer is not None:
-            its = max(int(bscene.radiopt.max_iterations), 1)
-            context.window_manager.progress_update(0.5 + 0.5 * min(data["iteration"] / its, 1.0))
+            context.window_manager.progress_update(state.fraction)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
 
     def _iteration_colors(self, context, data):
@@ -374,10 +392,10 @@ def finish_optimization(op, context, job, out) -> None:
         entry.stale = True
     if props.use_attribute_colors:
         color_attributes.show_attribute_colors()
-    _report_lines(op, "WARNING", job.warnings + model.warnings + list(result.warnings))
+    _report_lines(op, "WARNING", [job.panel_words(w) for w in job.warnings + model.warnings + list(result.warnings)])
     _report_lines(op, "INFO", notes)
     if result.unmet_goals:
-        _report_lines(op, "WARNING", [f"Goal not met: {line}" for line in result.unmet_goals])
+        _report_lines(op, "WARNING", [f"Goal not met: {job.panel_words(line)}" for line in result.unmet_goals])
     op.report({"INFO"}, st.message + ". Apply writes the design into the scene.")
 
 
@@ -432,7 +450,8 @@ class RADIOPT_OT_apply(bpy.types.Operator):
             return {"CANCELLED"}
         notes, count = apply_module.apply_plan(bscene, apply_module.stored_plan(bscene))
         _report_lines(self, "WARNING", notes)
-        bscene.radiopt.status.message = f"Applied {count} variable(s); Revert restores the previous values"
+        bscene.radiopt.status.message = (f"Applied the design to {count} object(s); Revert restores the previous "
+                                         "values" if count else "Nothing was applied (see the warnings)")
         self.report({"INFO"}, bscene.radiopt.status.message)
         return {"FINISHED"}
 
