@@ -234,27 +234,40 @@ def test_after_apply_cycles_agrees_with_the_prediction(addon):
 
 
 def test_apply_leaves_no_node_tree_on_a_light_that_had_none(addon):
-    """A cos^n spot needs a light node tree and Blender cannot delete one: Apply writes into a copy of the
-    light datablock and Revert puts the untouched original back (no default tree left behind)."""
+    """A cos^n spot needs a light node tree and Blender cannot delete one: where a light has none (Blender
+    before 5.1), Apply writes into a copy of the light datablock and Revert puts the untouched original back
+    (no default tree left behind). From 5.1 on every light has a default node tree: Apply writes into it and
+    Revert makes it the default one again, on the same datablock."""
     from radioptimization_addon.blender import apply as apply_module
     from radioptimization_addon.blender import spot_writeback
+
+    has_default_tree = bpy.app.version >= (5, 1, 0)
+
+    def untouched(data) -> bool:
+        if not has_default_tree:
+            return data.node_tree is None
+        return data.node_tree is not None and not spot_writeback.light_nodes_in_use(data)
 
     spot = cb.add_light("Spot", "SPOT", (0.5, 0.5, 2.3), 50.0, spot_size=math.radians(60))
     plain = cb.add_light("Plain", "SPOT", (2.5, 0.5, 2.3), 20.0)
     original = spot.data
-    assert original.node_tree is None and plain.data.node_tree is None
+    assert untouched(original) and untouched(plain.data)
     rec = apply_module.Recorder()
     apply_module.apply_spot(spot, 3.0, 12.0, (0.3, 0.0, -1.0), rec)
     apply_module.set_light_power(plain, 40.0, rec)  # a power alone needs no node tree
-    assert spot.data != original and spot.data.node_tree is not None
+    assert spot_writeback.light_nodes_in_use(spot.data)
     assert spot_writeback.read_cosn_spot(spot)[1] == pytest.approx(12.0)
-    assert original.node_tree is None and original.energy == 50.0 and original.use_fake_user
-    assert plain.data.node_tree is None and plain.data.energy == pytest.approx(40.0)
-    # Apply again on top: still one copy, and Revert still returns to the original
+    assert untouched(plain.data) and plain.data.energy == pytest.approx(40.0)
+    if has_default_tree:
+        assert spot.data == original and len(bpy.data.lights) == 2
+    else:
+        assert spot.data != original
+        assert untouched(original) and original.energy == 50.0 and original.use_fake_user
+    # Apply again on top: still at most one copy, and Revert still returns to the original
     apply_module.apply_spot(spot, 4.0, 20.0, (0.0, 0.3, -1.0), rec)
-    assert len(bpy.data.lights) == 3
+    assert len(bpy.data.lights) == (2 if has_default_tree else 3)
     assert apply_module.revert(rec.steps) == []
-    assert spot.data == original and original.node_tree is None and not original.use_fake_user
+    assert spot.data == original and untouched(original) and not original.use_fake_user
     assert original.energy == 50.0 and "Spot (Radioptimization)" not in bpy.data.lights
     assert plain.data.energy == pytest.approx(20.0)
     assert sorted(light.name for light in bpy.data.lights) == sorted([original.name, plain.data.name])
