@@ -210,6 +210,11 @@ def test_export_import_round_trips_every_panel_setting(addon, tmp_path):
     w.power_weight, w.private_weight, w.private_sense, w.energy_weight = 0.7, 0.25, "MIN", 1.5
     props.max_element_size, props.rays_per_side, props.seed = 0.6, 48, 7
     props.method, props.max_iterations, props.multi_start, props.normalize_terms = "slsqp", 77, 2, False
+    # a disabled goal between the enabled ones (naming East, which Include leaves out: a disabled goal is
+    # kept as it is, the run ignores it)
+    scenes.add_goal(addon, ["West", "East"], quantity="brightness", stat="avg", op="=", value=42.0).enabled = False
+    props.goals.move(2, 1)
+    assert [g.enabled for g in props.goals] == [True, False, True]
     before = snapshot(addon)
 
     engine_scene, _ = extract_scene(bpy.context)
@@ -219,6 +224,8 @@ def test_export_import_round_trips_every_panel_setting(addon, tmp_path):
     data = json.loads(path.read_text())
     assert {o["object"]: (o["include"], o["surface_class"]) for o in data["objects"]} == {
         "Desk": (True, "horizontal"), "West": (True, "wall"), "Ceiling": (True, "excluded"), "East": (False, "auto")}
+    assert [(c["objects"], c.get("enabled")) for c in data["constraints"]] == [
+        (["Desk"], None), (["West", "East"], False), (["Floor", "Desk"], None)]  # written only when disabled
 
     reset_panel(addon)
     assert snapshot(addon) != before  # the reset changed something to compare
@@ -267,7 +274,10 @@ def test_beam_angle_and_lumen_views_of_the_bounds(addon):
 
 
 def test_messages_in_the_panels_words(addon):
+    from radioptimization_addon.blender.job import Job
     from radioptimization_addon.blender.problem_properties import panel_words
+    from radioptimization_addon.blender.stats import store_goal_results
+    from radioptimization_addon.engine.results import GoalResult
 
     objs = lit_room_with_roles(addon)
     engine_scene, _ = extract_scene(bpy.context)
@@ -280,10 +290,22 @@ def test_messages_in_the_panels_words(addon):
     j = next(k for k, f in enumerate(problem.free) if f.variable == "exponent")
     assert panel_words(f"free[{j}].max: x", problem.free, rows, problem.terms) == \
         "'Spot' (Spotlight, Beam Angle Min): x"
-    addon.radiopt.goals[0].enabled = False  # the problem's goal 0 is then the panel's goal 2
+    addon.radiopt.goals[0].enabled = False  # the problem keeps it (ignored by the run): goal 1 is the panel's 2
     problem, rows = problem_from_scene(addon, engine_scene)
-    assert panel_words("constraints[0].value: bad; settings.seed, optimizer.max_iterations", problem.free, rows,
+    assert problem.active_goal_indices == (1,) and rows == [0, 1]
+    assert panel_words("constraints[1].value: bad; settings.seed, optimizer.max_iterations", problem.free, rows,
                        problem.terms) == "Goal 2 (Value): bad; Settings: Seed, Settings: Max Iterations"
+    # a disabled goal naming nothing cannot be stated, so it is left out; the rows then skip it, and the
+    # results of the run (active goals only) go to the enabled goal's row
+    addon.radiopt.goals.add().enabled = False
+    addon.radiopt.goals.move(2, 0)
+    problem, rows = problem_from_scene(addon, engine_scene)
+    assert rows == [1, 2] and [g.enabled for g in problem.goals] == [False, True]
+    assert panel_words("constraints[1].value: bad", problem.free, rows, problem.terms) == "Goal 3 (Value): bad"
+    job = Job(addon.name, engine_scene, problem.engine_settings(), problem, goal_rows=rows)
+    assert job.active_goal_rows == [2]
+    store_goal_results(addon, job.active_goal_rows, [GoalResult(problem.active_goals[0], 64.0)])
+    assert [(g.has_result, g.achieved) for g in addon.radiopt.goals] == [(False, 0.0), (False, 0.0), (True, 64.0)]
     assert objs  # the room
 
 

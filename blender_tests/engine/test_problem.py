@@ -14,11 +14,12 @@ from radioptimization_addon.engine.errors import InputError
 from radioptimization_addon.engine.goals import BoundGoal
 from radioptimization_addon.engine.optimize import build_problem, optimize
 from radioptimization_addon.engine.perception import Perception
+from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.results import GoalResult
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
 from radioptimization_addon.engine.spec import dumps, parse_sections, parse_spec
-from radioptimization_addon.engine.study import measures
+from radioptimization_addon.engine.study import StudyDriver, measures
 from radioptimization_addon.engine.variables import VariableSet
 
 
@@ -145,6 +146,55 @@ def test_spec_round_trip():
     design = parse_spec(data)
     again = parse_spec(json.loads(dumps(design)))
     assert again == design
+
+
+# ---- a disabled goal travels with the problem and the run ignores it ----
+
+DESK_MIN_300 = {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300.0}
+UNMEETABLE = {"objects": ["Floor"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 1e9}
+
+
+def test_a_disabled_goal_is_parsed_and_kept_in_the_spec():
+    constraints = [{**UNMEETABLE, "enabled": False}, DESK_MIN_300, {**DESK_MIN_300, "op": "<=", "enabled": True}]
+    design = parse_spec(spec(constraints=constraints))
+    assert [g.enabled for g in design.goals] == [False, True, True]
+    assert design.active_goal_indices == (1, 2) and design.active_goals == design.goals[1:]
+    written = json.loads(dumps(design))["constraints"]
+    assert [c.get("enabled") for c in written] == [False, None, None]  # written only for a disabled goal
+    assert parse_spec(json.loads(dumps(design))).goals == design.goals
+    with pytest.raises(InputError, match=r"^constraints\[1\]\.enabled: expected true or false, got 1$"):
+        parse_spec(spec(constraints=[DESK_MIN_300, {**DESK_MIN_300, "enabled": 1}]))
+    with pytest.raises(InputError, match=r"^constraints\[0\]\.enabled: expected true or false, got 'false'$"):
+        parse_spec(spec(constraints=[{**DESK_MIN_300, "enabled": "false"}]))
+
+
+def test_a_disabled_unmeetable_goal_does_not_change_the_optimum():
+    """One lamp, least power with min desk illuminance >= 300 lx: illuminance is linear in the power, so
+    the optimum is 300 / (min desk lux per W). A disabled goal asking 10^9 lx (before the enabled one, and
+    one naming no object of the scene) changes nothing: not the optimum, not the goals reported."""
+    meshes = shapes.room_walls((3.0, 3.0, 2.5), 0.5)
+    meshes.append(shapes.rectangle("Desk", (1.5, 1.5, 0.75), (0.5, 0, 0), (0, 0.4, 0), 0.6))
+    scene = Scene(meshes=meshes, point_lights=[PointLight("Lamp", (1.5, 1.5, 2.3), 100.0)])
+    room = RadiosityModel(scene, Settings(max_element_size=0.75, rays_per_side=16, tolerance=1e-10))
+    lux_per_watt = illuminance_lx(room.element_values(room.solve(np.ones(1)).irradiance))
+    optimum = 300.0 / float(lux_per_watt[room.elements.object_mask(["Desk"])].min())
+    free, terms = [{"object": "Lamp", "variable": "power"}], [{"term": "power"}]
+    disabled = [{**UNMEETABLE, "enabled": False}, {**UNMEETABLE, "objects": ["Nowhere"], "enabled": False}]
+    plain = parse_sections(free, terms, [DESK_MIN_300])
+    with_disabled = parse_sections(free, terms, [disabled[0], DESK_MIN_300, disabled[1]])
+    model.check_scene(with_disabled, scene)  # the disabled goal's unknown object is not checked
+    results = [optimize(build_problem(room, d), method="lbfgsb") for d in (plain, with_disabled)]
+    for result in results:
+        assert result.variables[0].value == pytest.approx(optimum, rel=1e-3) and result.feasible
+        assert [g.goal for g in result.goals] == [model.DesignGoal.checked(**DESK_MIN_300)]
+    assert results[1].variables[0].value == pytest.approx(results[0].variables[0].value, rel=1e-9)
+    baseline = StudyDriver(with_disabled, model=room).solve_baseline().goals  # the report's rows
+    assert [g.goal.objects for g in baseline] == [("Desk",)]
+    assert baseline[0].achieved == pytest.approx(100.0 * 300.0 / optimum, rel=1e-6)  # the lamp's 100 W
+    # a message about an active goal names its entry among all the constraints
+    wrong = parse_sections(free, terms, [disabled[0], {**DESK_MIN_300, "objects": ["Nowhere"]}])
+    with pytest.raises(InputError, match=r"^constraints\[1\]\.objects\[0\]: no mesh object named 'Nowhere'"):
+        model.check_scene(wrong, scene)
 
 
 # ---- one rule for "satisfied" ----

@@ -37,6 +37,11 @@ class Job:
     goal_rows: list[int] = field(default_factory=list)  # panel row of each of the problem's goals
     raw_strengths: dict = field(default_factory=dict)  # source name -> what Blender shows (live preview)
 
+    @property
+    def active_goal_rows(self) -> list[int]:
+        """The panel row of each active goal: where its results (in ``problem.active_goals`` order) go."""
+        return [self.goal_rows[k] for k in self.problem.active_goal_indices]
+
     def panel_words(self, text: str) -> str:
         """A message of the problem or the engine (JSON paths) in the panel's words (object, role, field)."""
         return panel_words(text, self.problem.free, self.goal_rows, self.problem.terms)
@@ -69,8 +74,8 @@ def gather(context, optimize: bool = False) -> Job:
         if not problem.free:
             raise InputError("Nothing to optimize: give at least one object a role (Free Emitter, Free "
                              "Reflector or Spotlight)")
-        if not problem.terms and not problem.goals:
-            raise InputError("No design goals: set an objective weight above 0 or add a goal")
+        if not problem.terms and not problem.active_goals:
+            raise InputError("No design goals: set an objective weight above 0 or add (or enable) a goal")
     try:
         check_scene(problem, scene)
     except InputError as exc:

@@ -108,7 +108,7 @@ def _finish_baseline(op, context, job, out) -> None:
                                              corner=out["corner"])
     stats.store_stats(bscene, out["stats"])
     if out["achieved"]:
-        stats.store_goal_results(bscene, job.goal_rows, out["achieved"])
+        stats.store_goal_results(bscene, job.active_goal_rows, out["achieved"])
     entry = job_module.remember(job, model, solution, out["influence"])
     if out["influence"] is not None:
         live_preview.prepare(entry)
@@ -341,7 +341,7 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         left = "" if state.seconds_left is None else f", about {format_seconds(state.seconds_left)} left"
         st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}{left}"
         if data.get("achieved"):
-            stats.store_goal_results(bscene, self._job.goal_rows, data["achieved"])
+            stats.store_goal_results(bscene, self._job.active_goal_rows, data["achieved"])
         if self._timer is not None:
             context.window_manager.progress_update(state.fraction)
             self._status_bar(context, f"Radioptimization: {st.message} (Esc to cancel)")
@@ -371,8 +371,8 @@ def finish_optimization(op, context, job, out) -> None:
     solution = result.solution
     notes = color_attributes.write_radiosity(model, solution, result_meshes=props.show_results_collection)
     stats.store_stats(bscene, stats.object_stats(model, solution))
-    if job.problem.goals:
-        stats.store_goal_results(bscene, job.goal_rows, result.goals)
+    if job.problem.active_goals:
+        stats.store_goal_results(bscene, job.active_goal_rows, result.goals)
     apply_module.store_design(bscene, result.variables, apply_module.plan_for(result, out["before"],
                                                                               job.raw_strengths))
     st = props.status

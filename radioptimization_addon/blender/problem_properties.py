@@ -1,7 +1,8 @@
 """The panel's properties ⇄ the design problem (engine/problem.py), both directions, in this one file.
 
-- ``problem_from_scene``: the objects' roles and bounds, the objective weights, the enabled goals, the
-  meshing and optimizer settings → a validated DesignProblem (the same the headless CLI reads from a
+- ``problem_from_scene``: the objects' roles and bounds, the objective weights, the goals (a disabled
+  one too, marked ``enabled=False``: it is exported and the run ignores it), the meshing and optimizer
+  settings → a validated DesignProblem (the same the headless CLI reads from a
   spec file). Mistakes only the panel can make (a role on an object of the wrong type, Include off, a
   goal naming a deleted object) are named in the panel's words; everything else is the problem's own
   validation.
@@ -198,16 +199,18 @@ def free_variables(bscene, engine_scene) -> list[FreeVariable]:
 
 
 def design_goals(bscene, engine_scene) -> tuple[list[DesignGoal], list[int]]:
-    """The enabled goals and, for each, its row in the panel's list; missing objects raise InputError."""
+    """The goals and, for each, its row in the panel's list. An enabled goal naming a missing object
+    raises InputError; a disabled goal is kept as it is (the run ignores it), except one that names no
+    objects, which a goal cannot state: it is left out."""
     meshes = {m.name for m in engine_scene.meshes}
     out, rows = [], []
     for i, goal in enumerate(bscene.radiopt.goals):
-        if not goal.enabled:
-            continue
         names = goal.object_names()
-        if not names:
+        if not goal.enabled and not names:
+            continue
+        if goal.enabled and not names:
             raise InputError(f"Goal {i + 1}: names no objects (type names, or pick a collection)")
-        for name in names:
+        for name in names if goal.enabled else ():
             obj = bpy.data.objects.get(name)
             if obj is None:
                 raise InputError(f"Goal {i + 1}: no object named '{name}' (deleted or renamed?)")
@@ -216,7 +219,7 @@ def design_goals(bscene, engine_scene) -> tuple[list[DesignGoal], list[int]]:
                       "hidden from render, or not in this scene)"
                 raise InputError(f"Goal {i + 1}: '{name}' {why}")
         out.append(DesignGoal.checked(names, goal.quantity, goal.stat, goal.op, float(goal.value),
-                                      path=f"constraints[{len(out)}]"))
+                                      enabled=bool(goal.enabled), path=f"constraints[{len(out)}]"))
         rows.append(i)
     return out, rows
 
@@ -337,7 +340,7 @@ def problem_to_scene(bscene, problem: DesignProblem) -> None:
     for g in problem.goals:
         row = props.goals.add()
         row.objects = ", ".join(g.objects)
-        row.quantity, row.stat, row.op, row.value = g.quantity, g.stat, g.op, g.value
+        row.quantity, row.stat, row.op, row.value, row.enabled = g.quantity, g.stat, g.op, g.value, g.enabled
     settings = problem.settings
     scale = float(bscene.unit_settings.scale_length or 1.0)
     if "max_element_size" in settings:

@@ -43,8 +43,8 @@ def store_stats(bscene, stats: dict[str, dict]) -> None:
 
 
 def store_goal_results(bscene, goal_rows: list[int], results: list[GoalResult]) -> None:
-    """Achieved value and satisfied flag of each enabled goal (``results`` in the problem's goal order,
-    ``goal_rows`` their rows in the panel's list)."""
+    """Achieved value and satisfied flag of each enabled goal (``results`` in the order of the problem's
+    active goals, ``goal_rows`` their rows in the panel's list: ``Job.active_goal_rows``)."""
     goals = bscene.radiopt.goals
     for g in goals:
         g.has_result = False

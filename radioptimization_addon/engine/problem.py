@@ -17,6 +17,9 @@ Rules chosen where earlier copies disagreed (design.md's rule wherever it states
 - a goal is *satisfied* when its achieved value is within 1% of the asked value
   (``DesignGoal.satisfied``, design.md §3): the report, the panel and the optimizer's own test use it.
 - the optimizer methods accepted are exactly the ones that exist (``METHODS``).
+- a design goal may be switched off (``enabled: false``): it travels with the problem (spec file, panel)
+  and the run ignores it; ``DesignProblem.active_goals`` is the one filter every consumer uses, and
+  messages about an active goal keep its index among all goals (``constraints[k]``).
 """
 
 from __future__ import annotations
@@ -232,16 +235,18 @@ class ObjectiveTerm:
 
 @dataclass(frozen=True)
 class DesignGoal:
-    """``stat(quantity over the objects' surfaces) op value``, e.g. min illuminance of Desk >= 500 lx."""
+    """``stat(quantity over the objects' surfaces) op value``, e.g. min illuminance of Desk >= 500 lx.
+    A goal that is not ``enabled`` is kept (spec, panel) but ignored by the run."""
 
     objects: tuple[str, ...]
     quantity: str
     stat: str
     op: str
     value: float
+    enabled: bool = True
 
     @classmethod
-    def checked(cls, objects=None, quantity=None, stat="avg", op=None, value=None,
+    def checked(cls, objects=None, quantity=None, stat="avg", op=None, value=None, enabled=True,
                 path: str = "constraints[0]") -> DesignGoal:
         if isinstance(objects, str):
             objects = [objects]
@@ -256,7 +261,7 @@ class DesignGoal:
         value = finite_number(value, f"{path}.value")
         if value < 0:
             _fail(f"{path}.value", f"{quantity} cannot be negative ({UNITS[quantity]}), got {value}")
-        return cls(tuple(objects), quantity, stat, op, value)
+        return cls(tuple(objects), quantity, stat, op, value, flag(enabled, f"{path}.enabled"))
 
     @property
     def unit(self) -> str:
@@ -404,6 +409,18 @@ class DesignProblem:
                 _fail(f"objects[{i}]", f"'{o.object}' is listed twice")
             names.add(o.object)
 
+    @property
+    def active_goal_indices(self) -> tuple[int, ...]:
+        """The index in ``goals`` (the spec's ``constraints[k]``) of each enabled goal: the one place that
+        decides which goals the run considers."""
+        return tuple(k for k, g in enumerate(self.goals) if g.enabled)
+
+    @property
+    def active_goals(self) -> tuple[DesignGoal, ...]:
+        """The goals the engine and the optimizer consider (the enabled ones, in order); goal results
+        (``GoalResult`` lists) are in this order."""
+        return tuple(self.goals[k] for k in self.active_goal_indices)
+
     def engine_settings(self) -> Settings:
         return settings_of(self.settings)
 
@@ -440,7 +457,8 @@ class DesignProblem:
 
 
 def check_scene(problem: DesignProblem, scene) -> None:
-    """Every named object exists and each free variable fits its object (an engine Scene)."""
+    """Every named object exists and each free variable fits its object (an engine Scene). Only the
+    active goals are checked: a disabled goal is ignored by the run, whatever it names."""
     meshes = {m.name: m for m in scene.meshes}
     spots = {s.name for s in scene.spot_lights}
     lights = {lamp.name for lamp in scene.lights}
@@ -455,7 +473,7 @@ def check_scene(problem: DesignProblem, scene) -> None:
             _fail(p, f"'{f.object}' is a light; reflectance fits mesh objects")
         if f.variable in ("direction", "exponent") and f.object not in spots:
             _fail(p, f"'{f.object}' is not a spot light; {f.variable} fits spot lights only")
-    for i, g in enumerate(problem.goals):
+    for i, g in zip(problem.active_goal_indices, problem.active_goals, strict=True):
         for j, name in enumerate(g.objects):
             if name in lights:
                 _fail(f"constraints[{i}].objects[{j}]", f"'{name}' is a light; goals apply to mesh surfaces")

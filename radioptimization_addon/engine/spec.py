@@ -9,7 +9,8 @@ Mapping of the JSON keys to the problem: ``free`` → ``DesignProblem.free`` (Fr
 ``DesignProblem.goals`` (DesignGoal: the design goals), ``settings`` → the engine settings,
 ``optimizer`` → OptimizerOptions; beyond design.md's v1 fields (optional, README): ``objects`` →
 ObjectSetting (an object's ``include`` and ``surface_class``, what the panel's Include and Surface Class
-say) and ``images`` → ImageOptions (``cycles_samples``: a Cycles render in ``--images``).
+say), ``images`` → ImageOptions (``cycles_samples``: a Cycles render in ``--images``) and a constraint's
+``enabled`` (default true; a disabled goal travels with the spec and the run ignores it).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ SPEC_VERSION = 1
 TOP_KEYS = ("version", "settings", "free", "goals", "constraints", "optimizer", "objects", "images")
 FREE_KEYS = ("object", "variable", "min", "max")
 TERM_KEYS = ("term", "sense", "weight")
-GOAL_KEYS = ("objects", "quantity", "stat", "op", "value")
+GOAL_KEYS = ("objects", "quantity", "stat", "op", "value", "enabled")
 OBJECT_KEYS = ("object", "include", "surface_class")
 
 
@@ -186,7 +187,7 @@ def spec_dict(problem: DesignProblem) -> dict:
                                     ("max", f.max)) if v is not None} for f in problem.free],
         "goals": [{"term": t.term, "sense": t.sense, "weight": t.weight} for t in problem.terms],
         "constraints": [{"objects": list(g.objects), "quantity": g.quantity, "stat": g.stat, "op": g.op,
-                         "value": g.value} for g in problem.goals],
+                         "value": g.value, **({} if g.enabled else {"enabled": False})} for g in problem.goals],
         "optimizer": optimizer,
         **({"objects": [{"object": o.object, "include": o.include, "surface_class": o.surface_class}
                         for o in problem.objects]} if problem.objects else {}),

@@ -82,13 +82,13 @@ def measures(model: RadiosityModel, solution: Solution, perception: Perception) 
 
 def summarize(model, solution, design: DesignProblem, perception: Perception, terms=None) -> StateSummary:
     """Objective (of ``terms``, default the problem's), every library term, total power and the exact
-    goal values of the scene's own state."""
+    values of the active goals in the scene's own state."""
     terms = design.terms if terms is None else terms
     m = measures(model, solution, perception)
     values = TermLibrary(model, perception).values(m)
     objective = Objective(terms).value(values) if terms else 0.0
     goals = []
-    for i, goal in enumerate(design.goals):
+    for i, goal in zip(design.active_goal_indices, design.active_goals, strict=True):
         bound = BoundGoal(goal, model, f"constraints[{i}]")
         achieved = float(bound.exact(m))
         goals.append(GoalResult(goal, achieved, bound.violation(achieved)))
@@ -150,8 +150,8 @@ class StudyDriver:
         design = self.design
         if not design.free:
             raise InputError("free: nothing to optimize (no free variables); use --solve-only for a baseline")
-        if not design.terms and not design.goals:
-            raise InputError("goals: no objective terms and no constraints to optimize for")
+        if not design.terms and not design.active_goals:
+            raise InputError("goals: no objective terms and no enabled constraints to optimize for")
         if self.baseline is None:
             self.solve_baseline()
         raw = self.baseline

@@ -81,7 +81,8 @@ class _InfluenceSolution:
 
 
 class BoundProblem:
-    """A design problem's terms and goals over a model's VariableSet, with values and exact gradients."""
+    """A design problem's terms and goals over a model's VariableSet, with values and exact gradients.
+    ``goal_indices``: each goal's index among the spec's constraints, for messages (default 0, 1, ...)."""
 
     def __init__(
         self,
@@ -92,6 +93,7 @@ class BoundProblem:
         adaptation: str = "differentiated",
         gradient: str = "adjoint",
         use_influence: bool | None = None,
+        goal_indices: Sequence[int] | None = None,
     ):
         if gradient not in GRADIENT_MODES:
             raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
@@ -102,7 +104,8 @@ class BoundProblem:
         self.objective = Objective(terms)
         self.perception = Perception(model, adaptation)
         self.library = TermLibrary(model, self.perception)
-        self.goals = [BoundGoal(g, model, f"constraints[{i}]") for i, g in enumerate(goals)]
+        indices = range(len(goals)) if goal_indices is None else goal_indices
+        self.goals = [BoundGoal(g, model, f"constraints[{i}]") for i, g in zip(indices, goals, strict=True)]
         self.gradient_mode = gradient
         self.coefficients = self.objective.coefficients()
         self.evaluations = 0
@@ -338,7 +341,9 @@ class BoundProblem:
 def build_problem(model: RadiosityModel, design: DesignProblem, terms: Sequence[ObjectiveTerm] | None = None,
                   gradient: str = "adjoint", use_influence: bool | None = None) -> BoundProblem:
     """The BoundProblem of a design problem on a model (its objects checked against the model's scene).
-    ``terms`` replaces the problem's objective terms (the study driver's normalized weights)."""
+    ``terms`` replaces the problem's objective terms (the study driver's normalized weights); only the
+    active goals are bound."""
     check_scene(design, model.scene)
-    return BoundProblem(model, design.free, design.terms if terms is None else terms, design.goals,
-                        adaptation=design.optimizer.adaptation, gradient=gradient, use_influence=use_influence)
+    return BoundProblem(model, design.free, design.terms if terms is None else terms, design.active_goals,
+                        adaptation=design.optimizer.adaptation, gradient=gradient, use_influence=use_influence,
+                        goal_indices=design.active_goal_indices)
