@@ -236,11 +236,12 @@ def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
         summary.append(f"ruff: {'passed' if lint == 0 else f'FAILED (exit {lint})'}")
         failed |= lint != 0
     # Every line's pytest at once, each with its own temporary folder (pytest's default one is shared).
-    commands = []
+    commands, basetemps = [], []
     for line in ready:
         log(f"pytest on Python {line.python} (bpy {bpy_version(line)}, {line.venv.name}) "
             f"{' '.join(line.pytest_args)}".rstrip() + ("" if line is ready[0] else ": output follows when it ends"))
         basetemp = Path(tempfile.gettempdir()) / f"radiopt-pytest-{os.getpid()}-py{line.python}"
+        basetemps.append(basetemp)
         commands.append([line.venv_python, "-m", "pytest", f"--basetemp={basetemp}", *line.pytest_args, *args])
     for line, (code, seconds) in zip(ready, run_side_by_side(commands), strict=True):
         failed |= code != 0
@@ -248,8 +249,8 @@ def cmd_test(all_lines: list[Line], deps: list[str], args: list[str]) -> int:
         only = f", pytest {' '.join(given)}" if given else ""
         summary.append(f"Python {line.python} (bpy {bpy_version(line)}, Blender {line.blender}{only}): "
                        f"{'passed' if code == 0 else f'FAILED (pytest exit {code})'} in {seconds:.0f} s")
-    for command in commands:
-        shutil.rmtree(str(command[3]).removeprefix("--basetemp="), ignore_errors=True)
+    for basetemp in basetemps:
+        shutil.rmtree(basetemp, ignore_errors=True)
     if missing:
         summary += missing
         # A developer without Python 3.13 still gets the 3.11 results; CI must run both.

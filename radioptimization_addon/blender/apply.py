@@ -311,34 +311,28 @@ def _default_material(obj, rec: Recorder):
     return mat
 
 
-def _color_sockets(material):
-    """Base colour inputs of a material: (socket-or-node, rna path relative to the material)."""
+# The input of each node kind that a variable writes: a reflectance the base colour, a power the strength.
+COLOR_INPUTS = {"ShaderNodeBsdfPrincipled": "Base Color", "ShaderNodeBsdfDiffuse": "Color"}
+EMISSION_INPUTS = {"ShaderNodeEmission": "Strength", "ShaderNodeBsdfPrincipled": "Emission Strength"}
+
+
+def _node_inputs(material, inputs_by_node: dict[str, str]) -> list:
+    """(node, input socket) of every node of the material whose kind ``inputs_by_node`` names."""
     tree = material.node_tree
     if tree is None:
         return []
-    out = []
-    for node in tree.nodes:
-        name = None
-        if node.bl_idname == "ShaderNodeBsdfPrincipled":
-            name = "Base Color"
-        elif node.bl_idname == "ShaderNodeBsdfDiffuse":
-            name = "Color"
-        if name is not None:
-            out.append((node, node.inputs[name]))
-    return out
+    return [(node, node.inputs[inputs_by_node[node.bl_idname]]) for node in tree.nodes
+            if node.bl_idname in inputs_by_node]
+
+
+def _color_sockets(material):
+    """Base colour inputs of a material: (node, socket) pairs."""
+    return _node_inputs(material, COLOR_INPUTS)
 
 
 def _emission_sockets(material):
-    tree = material.node_tree
-    if tree is None:
-        return []
-    out = []
-    for node in tree.nodes:
-        if node.bl_idname == "ShaderNodeEmission":
-            out.append(node.inputs["Strength"])
-        elif node.bl_idname == "ShaderNodeBsdfPrincipled":
-            out.append(node.inputs["Emission Strength"])
-    return out
+    """Emission strength inputs of a material."""
+    return [socket for _node, socket in _node_inputs(material, EMISSION_INPUTS)]
 
 
 def _socket_path(socket) -> str:
