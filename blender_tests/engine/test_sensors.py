@@ -62,6 +62,24 @@ def test_next_to_an_emissive_strip_within_2_percent(below):
     assert s.direct()[0, 0] == pytest.approx(expect, rel=0.02)
 
 
+def test_corner_direct_light_of_a_long_strip_is_its_closed_form_or_nothing():
+    """The corner colours' direct light (sensors.direct_at_points) of an 8 m × 3 cm emitting strip that
+    the light mesh cuts into more than PROBE_MAX_TRIANGLES pieces: the closed form over the strip's own
+    two triangles where nothing is in the way (1 cm to 0.5 m from it), zero under an opaque board."""
+    from radioptimization_addon.engine import sensors
+
+    strip = shapes.quad("Strip", [[-4, -0.03, 1.5], [4, -0.03, 1.5], [4, 0, 1.5], [-4, 0, 1.5]], reflectance=0.0,
+                        emission=2.0)
+    board = shapes.quad("Board", [[1, -2, 1.0], [6, -2, 1.0], [6, 2, 1.0], [1, 2, 1.0]], reflectance=0.0)
+    model = RadiosityModel(Scene(meshes=[strip, board]), Settings(max_element_size=0.25))
+    assert len(model.sources[0].emitter.tris) > sensors.PROBE_MAX_TRIANGLES
+    pts = np.array([[0.3, -0.015, 1.49], [-1.0, 0.2, 1.4], [0.0, -0.5, 1.0], [3.9, -0.015, 0.9]])
+    got = sensors.direct_at_points(model, pts, np.tile([0.0, 0.0, 1.0], (4, 1)))[:, 0]
+    expect = [2.0 * rectangle_integral(p, [0, 0, 1], [-4, -0.03, 1.5], [8.0, 0, 0], [0, 0.03, 0]) for p in pts[:3]]
+    assert got[:3] == pytest.approx(expect, rel=1e-5)
+    assert got[3] == 0.0  # under the board: every probe ray blocked
+
+
 @pytest.mark.parametrize("off", [0.01, 0.001])
 def test_at_a_wall_floor_corner_within_2_percent(off):
     floor = shapes.quad("Floor", [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], reflectance=0.0)

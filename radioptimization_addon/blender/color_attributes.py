@@ -99,7 +99,7 @@ def _names(names: list[str], limit: int = 4) -> str:
 
 
 def write_radiosity(model, solution, result_meshes: bool = False, corner=None, state=None, bake=None,
-                    baked=None, stats: dict | None = None) -> list[str]:
+                    baked=None, stats: dict | None = None, progress=None) -> list[str]:
     """Write the corner colours of a solved state to every object's own mesh: ``Radiosity`` (B/π) and
     ``Lighting`` (H/π), evaluated at the corners by point sensors (``corner``: a ``sensors.CornerLight``
     computed already, or a plain {name: B/π} of an iteration preview, which writes Radiosity only; None:
@@ -107,7 +107,8 @@ def write_radiosity(model, solution, result_meshes: bool = False, corner=None, s
     result). ``bake``: problem.BakeOptions (default: own mesh, Radiosity active); with ``mesh ==
     "bake_copy"`` every lit object also gets its bake copy (``baked``: the engine's bake meshes, computed
     here when None; bake_copy.py); otherwise stale bake copies are removed. ``stats``, when given,
-    receives the bake copies' sizes. Only when ``result_meshes`` is asked, every object also gets an
+    receives the bake copies' sizes. ``progress(fraction)``: after each mesh's colours are written (by
+    corners). Only when ``result_meshes`` is asked, every object also gets an
     element-resolution result mesh, in a collection hidden in the viewport by default
     (``write_result_meshes``). Returns the summary lines for the user. The original geometry is never
     changed."""
@@ -119,10 +120,14 @@ def write_radiosity(model, solution, result_meshes: bool = False, corner=None, s
     radiance = corner.radiance if isinstance(corner, CornerLight) else corner
     lighting = corner.lighting if isinstance(corner, CornerLight) else {}
     targets, _fallback, notes = attribute_targets(radiance, {k: len(v) for k, v in radiance.items()})
+    corners, written = max(1, sum(len(radiance[name]) for name in targets)), 0
     for name, mesh in targets.items():
         write_corner_colors(mesh, radiance[name])
         if name in lighting:
             write_corner_colors(mesh, lighting[name], LIGHTING_ATTRIBUTE)
+        written += len(radiance[name])
+        if progress is not None:
+            progress(written / corners)
     meshes = list(targets.values())
     if bake.mesh == "bake_copy":
         if baked is None:

@@ -320,12 +320,14 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
         notes += apply_notes
     t0 = time.perf_counter()
     state = study.result.state if study.result is not None else None
-    corner = corner_light(model, study.final_solution, state=state)
+    corner = corner_light(model, study.final_solution, state=state,
+                          progress=lambda f: progress.stage("corner_colours", f))
     t_corners = time.perf_counter() - t0
     t0 = time.perf_counter()
     bake_sizes: dict = {}
     notes += color_attributes.write_radiosity(model, study.final_solution, result_meshes=False, corner=corner,
-                                              state=state, bake=study.design.bake, stats=bake_sizes)
+                                              state=state, bake=study.design.bake, stats=bake_sizes,
+                                              progress=lambda f: progress.stage("writing", f))
     t_bake = time.perf_counter() - t0
     progress.line(f"corner colours: {corner.sensors:,} sensors in {t_corners:.1f} s"
                   + (f"; bake copies of {len(bake_sizes)} objects in {t_bake:.1f} s" if bake_sizes else ""))

@@ -49,7 +49,8 @@ def _corner_colors(job, model, solution, report, state=None):
     """The colours to write (worker side): the corner sensors' values and, for bake copies, the bake
     meshes (engine numerics only; main-thread writes follow in write_radiosity)."""
     report("progress", stage="corner colours", fraction=0.0)
-    corner = corner_light(model, solution, state=state)
+    corner = corner_light(model, solution, state=state,
+                          progress=lambda f: report("progress", stage="corner colours", fraction=float(f)))
     bake = job.problem.bake
     baked = None
     if bake.mesh == "bake_copy":

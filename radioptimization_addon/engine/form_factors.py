@@ -32,8 +32,7 @@ def ray_offset(elements: Elements) -> float:
     """Distance by which ray origins are lifted off their surface (scale-aware)."""
     if elements.count == 0:
         return 1e-5
-    extent = np.ptp(elements.piece_tri.reshape(-1, 3), axis=0).max()
-    return float(max(extent, 1e-3) * 1e-4)
+    return float(max(elements.extent, 1e-3) * 1e-4)
 
 
 def side_normals(elements: Elements) -> np.ndarray:

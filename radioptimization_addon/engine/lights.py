@@ -84,11 +84,22 @@ class Source:
         return d_dir, d_exp
 
 
-def _sample_points(elements: Elements, samples: int, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Stratified points on every element (N, S, 3) and the normal of the piece each lies on."""
-    uv = stratified_unit_square(rng, elements.count, samples)
-    points, piece = sample_elements(elements, np.arange(elements.count), uv)
-    return points, elements.piece_normal[piece]
+SAMPLE_ELEMENTS_PER_CHUNK = 1 << 13  # elements whose sample points are placed at once (_sample_points)
+
+
+def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tuple[np.ndarray, np.ndarray]:
+    """Stratified points on every element (N, S, 3) and the normal of the piece each lies on, placed in
+    chunks of elements (``progress(fraction)`` after each: 32 points on each of 250k elements take ~1 s)."""
+    n = elements.count
+    uv = stratified_unit_square(rng, n, samples)
+    points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
+    for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
+        b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
+        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
+        normals[a:b] = elements.piece_normal[piece]
+        if progress is not None:
+            progress(b / n)
+    return points, normals
 
 
 def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radius: float = 0.0,
@@ -145,20 +156,23 @@ def build_sources(
     lamps = [(partial(_point_source, elements=elements), lamp) for lamp in scene.point_lights]
     lamps += [(_spot_source, lamp) for lamp in scene.spot_lights]
     area_work = 2 * area_samples
-    total = max(1, len(lamps) * samples + (len(scene.area_lights) + len(emissive)) * area_work)
+    placing = area_samples if (scene.area_lights or emissive) else 0  # the area sources' sample points
+    total = max(1, len(lamps) * samples + placing + (len(scene.area_lights) + len(emissive)) * area_work)
 
     def step(work: float):
         if progress is not None:
             progress(min(1.0, work / total))
 
+    step(0)
     # point and spot lights, one per thread (each casts its own shadow rays on one thread)
     with ThreadPoolExecutor(caster.threads) as pool:
         for src in pool.map(lambda job: job[0](job[1], caster, points, eps, threads=1), lamps):
             sources.append(src)
             step(len(sources) * samples)
     done = len(lamps) * samples
-    area_points = _sample_points(elements, area_samples, rng) if (scene.area_lights or emissive) else None
-    step(done)  # the area sources' sample points are made (~1 s at 250k elements)
+    area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(done + f * placing))
+                   if placing else None)
+    done += placing
     for k, lamp in enumerate(scene.area_lights):
         sources.append(_area_source(lamp, caster, area_points, eps, rng,
                                     progress=lambda f, d=done + k * area_work: step(d + f * area_work)))

@@ -79,6 +79,12 @@ class Elements:
         return self.object_id[self.piece_element]
 
     @functools.cached_property
+    def extent(self) -> float:
+        """The largest side of the pieces' bounding box (m), computed once (form_factors.ray_offset reads
+        it for every stage and chunk: 0.2–0.5 s each at a million pieces)."""
+        return float(np.ptp(self.piece_tri.reshape(-1, 3), axis=0).max()) if len(self.piece_tri) else 0.0
+
+    @functools.cached_property
     def piece_normal32(self) -> np.ndarray:
         """The pieces' unit normals as float32 (P, 3), for the ray casters' hot loops."""
         return self.piece_normal.astype(np.float32)
@@ -162,6 +168,32 @@ def split_long_triangles(tri: np.ndarray, max_edge: float):
     return np.concatenate(done_tri), np.concatenate(done_bary), np.concatenate(done_src)
 
 
+def packed_rows(key: np.ndarray) -> np.ndarray:
+    """One int64 per row of an integer array (R, C), ordered as the rows are lexicographically, equal
+    exactly where the rows are: the columns in mixed radix (each shifted to start at 0), the part packed
+    so far replaced by its dense ranks where the next column would overflow. ``np.unique`` of it gives
+    the same groups, in the same order, as ``np.unique(key, axis=0)`` (measured 20–40× faster at a
+    million rows: no lexicographic sort of structured rows)."""
+    key = np.asarray(key)
+    packed = np.zeros(len(key), dtype=np.int64)
+    if not len(key):
+        return packed
+    span = 1
+    for c in range(key.shape[1]):
+        col = key[:, c].astype(np.int64)
+        col = col - col.min()
+        width = int(col.max()) + 1
+        if span * width >= 1 << 62:  # dense ranks of the columns so far, then go on
+            packed = np.unique(packed, return_inverse=True)[1].reshape(-1).astype(np.int64)
+            span = int(packed.max()) + 1
+        if span * width >= 1 << 62:
+            col = np.unique(col, return_inverse=True)[1].reshape(-1).astype(np.int64)
+            width = int(col.max()) + 1
+        packed = packed * width + col
+        span *= width
+    return packed
+
+
 def normal_bins(normal: np.ndarray) -> np.ndarray:
     """Cube-map direction bin (0..24) of unit normals: dominant axis and sign, then NORMAL_BINS² cells
     of the other two components on that face."""
@@ -186,6 +218,17 @@ def _empty_elements(names, dropped, triangles=0) -> Elements:
     )
 
 
+def _material_ids(values: np.ndarray) -> np.ndarray:
+    """Dense ids (T,) of the distinct rows of per-triangle material values (T, C) (reflectance and
+    emission), numbered as ``np.unique(values, axis=0)`` numbers them: 0 everywhere for the usual
+    one-material object, else each column's ranks packed (packed_rows)."""
+    if not len(values) or np.all(values == values[0]):
+        return np.zeros(len(values), dtype=np.int64)
+    ranks = np.column_stack([np.unique(values[:, c], return_inverse=True)[1].reshape(-1)
+                             for c in range(values.shape[1])])
+    return np.unique(packed_rows(ranks), return_inverse=True)[1].reshape(-1)
+
+
 def _object_pieces(oid: int, m, max_element_size: float):
     """One object's valid triangles as pieces with their cluster keys; None if it has none."""
     tri = m.triangle_points()
@@ -198,8 +241,7 @@ def _object_pieces(oid: int, m, max_element_size: float):
     idx = np.nonzero(good)[0]
     if not len(idx):
         return None, dropped, 0
-    material = np.unique(np.hstack([m.reflectance[idx], m.emission[idx]]), axis=0, return_inverse=True)[1]
-    material = np.asarray(material).reshape(-1)
+    material = _material_ids(np.hstack([m.reflectance[idx], m.emission[idx]]))
     ptri, pbary, local = split_long_triangles(tri[idx], max_element_size)
     cross, norm = _triangle_geometry(ptri)
     keep = norm > 1e-14
@@ -214,38 +256,43 @@ def _object_pieces(oid: int, m, max_element_size: float):
 
 def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elements:
     """The light mesh of a scene (the element limit is checked by the caller, before the expensive
-    steps). ``progress(fraction)`` is called after each object (by triangles done; the clustering of
-    all pieces is the last 20%)."""
+    steps). ``progress(fraction)`` is called after each object (by triangles done, pieces clustered per
+    object) and while the objects' pieces are joined and gathered per element (the last 10%)."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
     names = [m.name for m in scene.meshes]
     parts, dropped, triangles = [], 0, 0
     total = max(1, sum(len(m.triangles) for m in scene.meshes))
-    done = 0
+    done = n = 0
     for oid, m in enumerate(scene.meshes):
         part, d, t = _object_pieces(oid, m, max_element_size)
         dropped += d
         triangles += t
         done += len(m.triangles)
         if part is not None:
+            # the object's clusters, its pieces sorted by them: clusters never span objects, so the
+            # objects' sorted parts, one after the other, are the whole scene's pieces sorted by element
+            local = np.unique(packed_rows(part.pop("key")[:, 1:]), return_inverse=True)[1].reshape(-1)
+            order = np.argsort(local, kind="stable")
+            part = {k: v[order] for k, v in part.items()}
+            part["element"] = local[order] + n
+            part["object"] = np.full(int(local.max()) + 1, oid, dtype=np.int64)
+            n += len(part["object"])
             parts.append(part)
         if progress is not None:
-            progress(0.8 * done / total)
+            progress(0.9 * done / total)
     if not parts:
         return _empty_elements(names, dropped, triangles)
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    cat = {}
+    for k in parts[0]:  # each array of the pieces (~0.2 s apiece at a million pieces)
+        cat[k] = np.concatenate([p[k] for p in parts])
+        if progress is not None:
+            progress(0.9 + 0.05 * len(cat) / len(parts[0]))
     del parts
-    _, inverse = np.unique(cat["key"], axis=0, return_inverse=True)
-    inverse = np.asarray(inverse).reshape(-1)
-    if progress is not None:
-        progress(0.9)  # the clusters are known (1-2 s at a million pieces); what is left gathers per element
-    order = np.argsort(inverse, kind="stable")
-    piece_element = inverse[order]
-    n = int(piece_element[-1]) + 1
+    piece_element, object_id = cat["element"], cat["object"]
     piece_start = np.searchsorted(piece_element, np.arange(n + 1))
-    piece_tri, piece_area, piece_normal = cat["tri"][order], cat["area"][order], cat["normal"][order]
+    piece_tri, piece_area, piece_normal = cat["tri"], cat["area"], cat["normal"]
     first = piece_start[:-1]
-    object_id = cat["key"][order[first], 0]
     area = np.bincount(piece_element, piece_area, minlength=n)
     weighted = piece_normal * piece_area[:, None]
     normal = np.stack([np.bincount(piece_element, weighted[:, c], minlength=n) for c in range(3)], axis=1)
@@ -254,7 +301,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
     normal /= np.linalg.norm(normal, axis=1)[:, None]
     centre = piece_tri.mean(axis=1) * piece_area[:, None]
     centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
-    source = cat["source"][order]
+    source = cat["source"]
     reflectance = _per_element(scene, object_id, source[first], "reflectance")
     emission = _per_element(scene, object_id, source[first], "emission")
     surface_class = np.where(np.abs(normal[:, 2]) >= HORIZONTAL_COS, CLASS_HORIZONTAL, CLASS_WALL)
@@ -269,7 +316,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
         reflectance=np.clip(reflectance, 0.0, 1.0), emission=np.maximum(emission, 0.0),
         surface_class=surface_class.astype(np.int64), object_names=names,
         piece_tri=piece_tri, piece_area=piece_area, piece_normal=piece_normal, piece_element=piece_element,
-        piece_start=piece_start, piece_source=source, piece_barycentric=cat["bary"][order],
+        piece_start=piece_start, piece_source=source, piece_barycentric=cat["bary"],
         source_triangles=triangles, dropped_faces=dropped,
     )
 
@@ -311,13 +358,12 @@ def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) ->
         small = ~large
         pieces += bisected + int(small.sum())
         if small.any():
-            material = np.unique(np.hstack([m.reflectance[good][small], m.emission[good][small]]), axis=0,
-                                 return_inverse=True)[1]
+            material = _material_ids(np.hstack([m.reflectance[good][small], m.emission[good][small]]))
             centre = tri[small].mean(axis=1)
             cell = np.floor((centre - tri.reshape(-1, 3).min(axis=0)) / (CELL_FRACTION * s)).astype(np.int64)
             key = np.column_stack([np.asarray(material).reshape(-1), normal_bins(cross[small] / norm[small, None]),
                                    cell])
-            total += len(np.unique(key, axis=0))
+            total += len(np.unique(packed_rows(key)))
     return total, pieces
 
 

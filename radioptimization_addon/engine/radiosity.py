@@ -157,8 +157,12 @@ class RadiosityModel:
         self._lap("meshing", t0)
 
         t0 = self._clock()
+        if progress:
+            progress("ray_setup", 0.0)
         self.caster = RayCaster(self.elements.piece_tri, threads=s.threads) if n else None
         eps = ray_offset(self.elements)
+        if progress:
+            progress("ray_setup", 1.0)
         self._lap("ray_setup", t0)
 
         t0 = self._clock()

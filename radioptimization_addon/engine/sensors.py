@@ -22,6 +22,7 @@ does the whole chain for strengths and reflectances). These are the operators th
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,17 @@ from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .form_factors import gather_matrix, ray_offset
-from .lights import Source, emitter_irradiance, sources_at_points
+from .lights import (
+    PLANE_TOLERANCE,
+    Emitter,
+    Source,
+    emitter_irradiance,
+    polygon_factor_pairs,
+    sources_at_points,
+)
+from .meshing import packed_rows
+from .photometry import luminance
+from .sampling import stratified_unit_square
 
 
 @dataclass
@@ -180,7 +191,7 @@ def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
 # chunks) and the indirect irradiance F R, which varies slowly, is interpolated from the light-mesh
 # elements of the same object that face the same way (IndirectField).
 
-CORNER_POINTS_PER_CHUNK = 1 << 15  # sensors evaluated per sources_at_points call (bounds memory)
+CORNER_POINTS_PER_CHUNK = 1 << 13  # sensors per chunk of direct light: memory, and a progress report per chunk
 SHARED_NORMAL_COS = np.cos(np.radians(20.0))  # corners of a vertex within 20° of its mean normal share a sensor
 FACING_COS = np.cos(np.radians(45.0))  # elements that face within 45° of a point feed its indirect light
 INDIRECT_NEIGHBOURS = 8  # elements interpolated per point (default quality)
@@ -257,12 +268,14 @@ class LightingOverride:
 
 
 def direct_at_points(model, points: np.ndarray, normals: np.ndarray, state: LightingOverride | None = None,
-                     visibility_samples: int | None = None, seed: int | None = None) -> np.ndarray:
+                     visibility_samples: int | None = None, seed: int | None = None, progress=None) -> np.ndarray:
     """Direct irradiance (M, 3) W/m² at points with unit normals, exact per point, in chunks of
-    CORNER_POINTS_PER_CHUNK; at the model's own source strengths or ``state``'s. Point and spot lights:
-    one shadow ray (sources_at_points). Area sources in closed form times the visible fraction: two
-    independent probes of PROBE_SAMPLES shadow rays first; where they agree exactly (fully lit or fully
-    shadowed, most points) that is the value, elsewhere (penumbrae) ``visibility_samples`` rays decide."""
+    CORNER_POINTS_PER_CHUNK run in a thread pool (each chunk's rays on its own thread; ``progress(fraction)``
+    after each chunk, by points); at the model's own source strengths or ``state``'s. Point and spot
+    lights: one shadow ray (sources_at_points). Area lights and emissive meshes of at most
+    PROBE_MAX_TRIANGLES triangles (their own triangles, or the light mesh's pieces): closed form along
+    the normal times the visible fraction (``_closed_form_units``). Larger emissive meshes: closed form
+    for their near triangles, paired shadow-ray samples for the far ones (lights.emitter_irradiance)."""
     s = model.settings
     vis = int(visibility_samples or s.area_samples)
     seed = s.seed if seed is None else int(seed)
@@ -270,9 +283,11 @@ def direct_at_points(model, points: np.ndarray, normals: np.ndarray, state: Ligh
     if model.elements.count == 0 or not len(points):
         return out
     strengths = model.strengths() if state is None else state.strengths
-    for a in range(0, len(points), CORNER_POINTS_PER_CHUNK):
+    emitters = _probed_emitters(model)
+
+    def chunk(a: int) -> int:
         b = min(a + CORNER_POINTS_PER_CHUNK, len(points))
-        for k, src, unit in _source_units(model, points[a:b], normals[a:b], vis, seed + a):
+        for k, src, unit in _source_units(model, points[a:b], normals[a:b], vis, seed + a, emitters):
             if strengths[k] == 0:
                 continue
             if state is not None and k in state.spot_direction:
@@ -281,6 +296,21 @@ def direct_at_points(model, points: np.ndarray, normals: np.ndarray, state: Ligh
             elif state is not None and k in state.spot_exponent:
                 unit = src.cosn_unit(src.direction, state.spot_exponent[k])[: b - a][:, None] * src.color[None, :]
             out[a:b] += strengths[k] * unit
+        return b - a
+
+    starts = range(0, len(points), CORNER_POINTS_PER_CHUNK)
+    with ThreadPoolExecutor(model.caster.threads) as pool:
+        futures = [pool.submit(chunk, a) for a in starts]
+        try:
+            done = 0
+            for future in as_completed(futures):
+                done += future.result()
+                if progress is not None:
+                    progress(done / len(points))
+        except BaseException:  # cancelled (progress raised) or failed: drop the chunks not started
+            for future in futures:
+                future.cancel()
+            raise
     return out
 
 
@@ -288,43 +318,110 @@ PROBE_SAMPLES = 4  # shadow rays of each of the two visibility probes of an area
 PROBE_MAX_TRIANGLES = 64  # emissive meshes up to this many triangles are probed like area lights
 
 
-def _source_units(model, points, normals, vis: int, seed: int):
-    """(k, source at the points, irradiance per unit strength (M, 3)) for every source of the model."""
+def _probed_emitters(model) -> dict[int, Emitter]:
+    """Per source index, the Emitter evaluated in closed form at points: every area light, and each
+    emissive mesh whose emitting triangles (its own, before the light mesh split them, or else the
+    light mesh's pieces) number at most PROBE_MAX_TRIANGLES. The own triangles tile the same surface as
+    the pieces, so the closed form is the same integral: a 16 m LED strip modelled as a box is 12
+    triangles, not the ~1,000 strips the light mesh cuts it into."""
+    out = {}
+    for k, src in enumerate(model.sources):
+        if src.kind == "area":
+            out[k] = src.emitter
+        elif src.kind == "emissive":
+            mesh = model.scene.meshes[int(model.elements.object_id[src.emitter_elements[0]])]
+            tri = mesh.triangle_points()
+            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            norm = np.linalg.norm(cross, axis=1)
+            radiance = np.maximum(mesh.emission, 0.0)
+            good = (np.all(np.isfinite(tri), axis=(1, 2)) & np.isfinite(norm) & (norm > 1e-12)
+                    & np.all(np.isfinite(radiance), axis=1) & np.any(radiance > 0, axis=1))
+            if 0 < good.sum() <= PROBE_MAX_TRIANGLES:
+                out[k] = Emitter(tri[good], cross[good] / norm[good, None], radiance[good], one_sided=False)
+            elif len(src.emitter.tris) <= PROBE_MAX_TRIANGLES:
+                out[k] = src.emitter
+    return out
+
+
+def _closed_form_units(emitter: Emitter, points, normals, caster, eps: float, vis: int, seed: int) -> np.ndarray:
+    """Irradiance per unit strength (M, 3) along the normals from an emitter: the unoccluded integral in
+    closed form over all its triangles (lights.polygon_factor_pairs, exact however close the point),
+    times the visible fraction. Two independent probes of PROBE_SAMPLES shadow rays first; where both
+    see all of the emitter or both none (most points) that is the fraction, elsewhere (penumbrae)
+    ``vis`` rays decide. Only the points the emitter reaches cast rays."""
+    m = len(points)
+    unoccluded = np.zeros((m, 3))
+    for t in range(len(emitter.tris)):  # one triangle at a time: pairs stay M, not M × T
+        tri = np.broadcast_to(emitter.tris[t], (m, 3, 3))
+        factor = polygon_factor_pairs(points, normals, tri, PLANE_TOLERANCE * eps)
+        if emitter.one_sided:
+            factor *= (points - emitter.tris[t, 0]) @ emitter.normals[t] > 0
+        unoccluded += factor[:, None] * emitter.radiance[t]
+    lit = np.nonzero(np.any(unoccluded > 0, axis=1))[0]
+    if not len(lit):
+        return unoccluded
+    p, n = points[lit], normals[lit]
+    first = _visible_fraction(emitter, p, n, caster, eps, PROBE_SAMPLES, np.random.default_rng([seed, 21]))
+    second = _visible_fraction(emitter, p, n, caster, eps, PROBE_SAMPLES, np.random.default_rng([seed, 22]))
+    fraction = first
+    open_ = ~(((first == 0) & (second == 0)) | ((first == 1) & (second == 1)))
+    if open_.any():
+        fraction[open_] = _visible_fraction(emitter, p[open_], n[open_], caster, eps, vis,
+                                            np.random.default_rng([seed, 23]))
+    unoccluded[lit] *= fraction[:, None]
+    return unoccluded
+
+
+def _visible_fraction(emitter: Emitter, points, normals, caster, eps: float, samples: int, rng) -> np.ndarray:
+    """(M,) share of the emitter's light that reaches each point unblocked, from ``samples`` stratified
+    shadow rays to points on it, each weighted by its integrand L·cos θ_e·cos θ_r / r² (1 where no
+    sample lies in front of the point)."""
+    g = len(points)
+    uv = stratified_unit_square(rng, g, samples)
+    target, t = emitter.sample(uv[..., 0].astype(np.float64), uv[..., 1].astype(np.float64), rng.random((g, samples)))
+    origin = points + normals * eps
+    v = target - origin[:, None, :]
+    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
+    v /= r[..., None]
+    cos_r = np.maximum(np.einsum("gsk,gk->gs", v, normals), 0.0)
+    cos_e = -np.einsum("gsk,gsk->gs", v, emitter.normals[t])
+    cos_e = np.maximum(cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
+    w = np.where(r < 10 * eps, 0.0, cos_r * cos_e / (r * r)) * luminance(emitter.radiance[t])
+    blocked = caster.occluded(np.repeat(origin, samples, axis=0), v.reshape(-1, 3),
+                              np.maximum(r - 2 * eps, 0).reshape(-1), threads=1).reshape(g, samples)
+    total = w.sum(axis=1)
+    return np.divide((w * ~blocked).sum(axis=1), total, out=np.ones(g), where=total > 0)
+
+
+def _source_units(model, points, normals, vis: int, seed: int, emitters: dict[int, Emitter]):
+    """(k, source at the points, irradiance per unit strength (M, 3)) for every source of the model;
+    ``emitters``: the sources evaluated in closed form (_probed_emitters)."""
     from types import SimpleNamespace
 
     sc, m = model.scene, len(points)
     eps = ray_offset(model.elements)
     index = {id(src): k for k, src in enumerate(model.sources)}
     lamps = [src for src in model.sources if src.kind in ("point", "spot", "spot_blender")]
+    # visibility_samples 1: lamps cast one shadow ray per point (the area sources are done below)
     at = sources_at_points(SimpleNamespace(point_lights=sc.point_lights, spot_lights=sc.spot_lights, area_lights=[]),
-                           lamps, model.caster, points, normals, eps, vis, seed)
+                           lamps, model.caster, points, normals, eps, 1, seed)
     for src, here in zip(lamps, at, strict=True):
         yield index[id(src)], here, here.unit[:m]
-    area = [src for src in model.sources if src.kind == "area"
-            or (src.kind == "emissive" and len(src.emitter.tris) <= PROBE_MAX_TRIANGLES)]
-    other = [src for src in model.sources if src.kind == "emissive" and not any(src is x for x in area)]
-    lamp_scene = SimpleNamespace(point_lights=[], spot_lights=[], area_lights=sc.area_lights)
-    if area:  # the closed form is exact where a probe sees all or nothing of the emitter: probes agree
-        first = sources_at_points(lamp_scene, area, model.caster, points, normals, eps, PROBE_SAMPLES, seed)
-        second = sources_at_points(lamp_scene, area, model.caster, points, normals, eps, PROBE_SAMPLES, seed + 7919)
-        units = [x.unit[:m].copy() for x in first]
-        differ = np.zeros(m, dtype=bool)
-        for u, y in zip(units, second, strict=True):
-            differ |= np.any(np.abs(u - y.unit[:m]) > 1e-9 * (np.abs(u) + np.abs(y.unit[:m])), axis=1)
-        if differ.any():
-            idx = np.nonzero(differ)[0]
-            full = sources_at_points(lamp_scene, area, model.caster, points[idx], normals[idx], eps, vis, seed + 1)
-            for u, y in zip(units, full, strict=True):
-                u[idx] = y.unit[: len(idx)]
-        for src, here, u in zip(area, first, units, strict=True):
-            yield index[id(src)], here, u
+    for k, emitter in emitters.items():
+        yield k, model.sources[k], _closed_form_units(emitter, points, normals, model.caster, eps, vis, seed + 31 * k)
     # large emissive meshes: the closed form for their triangles near each point, paired shadow-ray
     # samples for the far ones (as on elements), so the cost does not grow with points × triangles
     rng = np.random.default_rng([seed, 13])
     repeated = (np.repeat(points[:, None, :], vis, axis=1), np.repeat(normals[:, None, :], vis, axis=1))
-    for src in other:
-        h = emitter_irradiance(src.emitter, *repeated, model.caster, eps, rng, 1, same_point=True)
-        yield index[id(src)], src, h[:, 0]
+    for k, src in enumerate(model.sources):
+        if src.kind == "emissive" and k not in emitters:
+            h = emitter_irradiance(src.emitter, *repeated, model.caster, eps, rng, 1, same_point=True)
+            yield k, src, h[:, 0]
+
+
+def _sum_rows(index: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """(count, 3): the rows of ``values`` (M, 3) summed by ``index`` (M,) (np.add.at, ~10× faster)."""
+    return np.stack([np.bincount(index, values[:, c], minlength=count) for c in range(3)], axis=1)
 
 
 def shared_sensors(m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -342,18 +439,16 @@ def shared_sensors(m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     t = np.repeat(good, 3)
     tn = cross[t] / norm[t, None]
     vert = m.corner_vertex[corners]
-    mean = np.zeros((len(m.vertices), 3))
-    np.add.at(mean, vert, cross[t])  # area-weighted
+    mean = _sum_rows(vert, cross[t], len(m.vertices))  # area-weighted
     mlen = np.linalg.norm(mean, axis=1)
     mean = np.divide(mean, mlen[:, None], out=np.zeros_like(mean), where=mlen[:, None] > 0)
     shared = np.einsum("ck,ck->c", tn, mean[vert]) >= SHARED_NORMAL_COS
     q = np.where(shared[:, None], 0, np.round(tn * 1e4).astype(np.int64) + 20_000)
     key = np.column_stack([vert, q])
-    _, first, sensor = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    _, first, sensor = np.unique(packed_rows(key), return_index=True, return_inverse=True)
     sensor = np.asarray(sensor).reshape(-1)
     normals = np.where(shared[first, None], mean[vert[first]], tn[first])
-    centre = np.zeros((len(first), 3))
-    np.add.at(centre, sensor, tri[t].mean(axis=1))
+    centre = _sum_rows(sensor, tri[t].mean(axis=1), len(first))
     centre /= np.bincount(sensor, minlength=len(first))[:, None]
     pos = m.vertices[vert[first]]
     return pos + CORNER_INSET * (centre - pos), normals, corners, sensor, t
@@ -410,38 +505,53 @@ def surface_values(model, oid: int, points, normals, triangles, field: IndirectF
     return shade(model, oid, h, triangles, state)
 
 
-def corner_light(model, solution, state=None, final: bool | None = None, names=None) -> CornerLight:
+CORNER_SHARES = (0.1, 0.8, 0.1)  # of corner_light's progress: placing sensors, direct light, indirect + shading
+
+
+def corner_light(model, solution, state=None, final: bool | None = None, names=None, progress=None) -> CornerLight:
     """``CornerLight`` of every mesh (or the named ones) for a solved lighting state (``state``: a
     variables.LightingState when it is not the scene's own, e.g. an optimization's result). ``final``:
     "Final quality" (IndirectField's wide smoothing, FINAL_VISIBILITY × the area shadow rays; default: the
-    model's ``final_quality`` setting)."""
+    model's ``final_quality`` setting). ``progress(fraction)`` after each object placed and shaded (by
+    triangles, by sensors) and each chunk of direct light (CORNER_SHARES); it may raise to cancel."""
     t0 = time.perf_counter()
     final = model.settings.final_quality if final is None else final
     state = state if isinstance(state, LightingOverride) or state is None else LightingOverride.of(state)
     field = IndirectField(model, solution, final)
     vis = model.settings.area_samples * (FINAL_VISIBILITY if final else 1)
+    place, direct, _ = CORNER_SHARES
+
+    def report(fraction: float):
+        if progress is not None:
+            progress(min(1.0, fraction))
+
     radiance, lighting = {}, {}
     groups = []  # (oid, corners, sensor of each corner, triangle of each corner, first sensor row)
     points, normals = [], []
     start = 0
-    for oid, m in enumerate(model.scene.meshes):
-        if (names is not None and m.name not in names) or not len(m.triangles):
-            continue
+    meshes = [(oid, m) for oid, m in enumerate(model.scene.meshes)
+              if (names is None or m.name in names) and len(m.triangles)]
+    triangles, done = max(1, sum(len(m.triangles) for _, m in meshes)), 0
+    for oid, m in meshes:
         p, n, corners, sensor, t = shared_sensors(m)
         groups.append((oid, corners, sensor, t, start))
         points.append(p)
         normals.append(n)
         start += len(p)
+        done += len(m.triangles)
+        report(place * done / triangles)
     # one direct-light pass over every sensor: chunks stay full whatever the objects' sizes
-    h = direct_at_points(model, np.concatenate(points), np.concatenate(normals), state, vis) if groups else None
+    h = direct_at_points(model, np.concatenate(points), np.concatenate(normals), state, vis,
+                         progress=lambda f: report(place + direct * f)) if groups else None
     for (oid, corners, sensor, t, first), p, n in zip(groups, points, normals, strict=True):
         m = model.scene.meshes[oid]
         rad, lit = np.zeros((len(m.corner_vertex), 3)), np.zeros((len(m.corner_vertex), 3))
         hp = h[first:first + len(p)] + field.at(oid, p, n)
         rad[corners], lit[corners] = shade(model, oid, hp[sensor], t, state)
         radiance[m.name], lighting[m.name] = rad, lit
+        report(place + direct + (1 - place - direct) * (first + len(p)) / max(start, 1))
     for m in model.scene.meshes:
         if (names is None or m.name in names) and m.name not in radiance:
             radiance[m.name] = lighting[m.name] = np.zeros((len(m.corner_vertex), 3))
-    count = start
-    return CornerLight(radiance, lighting, count, time.perf_counter() - t0)
+    report(1.0)
+    return CornerLight(radiance, lighting, start, time.perf_counter() - t0)
