@@ -8,7 +8,8 @@ resolution): the light mesh, and so the cost, should hardly change.
 
 Each size runs in its own process (so peak memory is that size's own) and prints: triangles,
 light-mesh elements, pieces and active sides, form-factor non-zeros, seconds per stage (wall and CPU),
-measured peak RSS beside the engine's memory estimate, and the longest gap between progress reports.
+measured peak RSS beside the engine's memory estimate, and the longest gap between progress reports
+(the model's stages and, with ``--corners``, the corner colours').
 With ``--corners`` also the corner colours' stage (sensors.corner_light, the colours the add-on writes on
 every mesh); ``--sensors 10000,40000`` times work-plane sensors (engine/sensors.py) after the solve;
 ``--cycles 10k`` compares a Cycles DIFFUSE bake of the same scene at matched per-element noise (needs bpy).
@@ -163,12 +164,12 @@ def run_one(size: str, corners: bool, seed: int = 0, radiance: bool = False, sen
     corner_sensors = 0
     model = RadiosityModel(scene, settings, progress=progress)
     sol = model.solve()
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     if corners:  # the Radiosity and Lighting colours of every mesh corner (point sensors, sensors.corner_light)
-        light = corner_light(model, sol)
+        light = corner_light(model, sol, progress=lambda f: progress("corner_colours", f))
         assert all(np.all(np.isfinite(v)) for v in light.radiance.values())
         corner_sensors = light.sensors
-    model.seconds["corners"] = time.perf_counter() - t1
+    model.seconds["corners"], model.cpu_seconds["corners"] = time.perf_counter() - t1, time.process_time() - c1
     total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
     el = model.elements
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB: the model's own peak
@@ -262,7 +263,8 @@ def main(argv=None):
         print(f"      rays {r['rays_m']:.1f} M; longest gap between progress reports {r['max_progress_gap_s']} s "
               f"({r['max_progress_gap_between']})", flush=True)
         if args.corners:
-            print(f"      corner colours ({r['corner_sensors']:,} sensors): {s['corners']:.1f} s", flush=True)
+            print(f"      corner colours ({r['corner_sensors']:,} sensors): {s['corners']:.1f} s wall, "
+                  f"{c['corners']:.1f} s CPU", flush=True)
         for count, (wall, cpu) in r["sensor_seconds"].items():
             print(f"      {int(count):,} work-plane sensors: {wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     for size in (args.cycles.split(",") if args.cycles else []):

@@ -25,6 +25,8 @@ from .raycast import RayCaster
 from .scene import Scene
 from .solver import SolutionSpan, SolveInfo, Transport
 
+RAYS_SHARE = 0.95  # of the form-factor stage's progress: the rays' rounds (then assembly and the Transport)
+
 
 @dataclass
 class Settings:
@@ -197,8 +199,12 @@ class RadiosityModel:
         potential += emitting
         potential[self.active] += np.asarray(F @ potential[self.active])
         self.form_factor_nnz = int(F.nnz)
+        if progress:  # the matrix is assembled; its transpose and float64 row blocks follow (~1 s at 8 M non-zeros)
+            progress("form_factors", 0.5 * (1 + RAYS_SHARE))
         self.transport = Transport(F, s.tolerance, s.max_iterations, threads=s.threads)
         del F
+        if progress:
+            progress("form_factors", 1.0)
         self._primary = np.full(n, -1, dtype=np.int64)
         pos = np.full(2 * n, -1, dtype=np.int64)
         pos[self.active] = np.arange(len(self.active))
@@ -230,7 +236,8 @@ class RadiosityModel:
         todo = np.nonzero(reach)[0]
         start, share = 0.0, 0.95  # of the progress bar: the first round, then each later one of the rest
         while len(todo):
-            report = (lambda f, a=start, w=share: progress("form_factors", a + w * f)) if progress else None
+            report = ((lambda f, a=start, w=share: progress("form_factors", RAYS_SHARE * (a + w * f)))
+                      if progress else None)
             block = form_factors(self.elements, self.caster, s.rays_per_side, seed=s.seed, progress=report,
                                  sides=todo)
             blocks.append(block)
@@ -241,7 +248,7 @@ class RadiosityModel:
             reach |= hit
             start, share = start + share, (1 - start - share) * 0.9
         if progress is not None:
-            progress("form_factors", 1.0)
+            progress("form_factors", RAYS_SHARE)
         if not blocks:  # no light at all: nothing is active
             return sp.csr_matrix((0, 0), dtype=np.float32)
         order = np.argsort(np.concatenate(rows))
