@@ -12,9 +12,12 @@ measured peak RSS beside the engine's memory estimate, and the longest gap betwe
 (the model's stages and, with ``--corners``, the corner colours').
 With ``--corners`` also the corner colours' stage (sensors.corner_light, the colours the add-on writes on
 every mesh); ``--sensors 10000,40000`` times work-plane sensors (engine/sensors.py) after the solve;
-``--cycles 10k`` compares a Cycles DIFFUSE bake of the same scene at matched per-element noise (needs bpy).
+``--cycles 10k`` compares a Cycles DIFFUSE bake of the same scene at matched per-element noise (needs bpy):
+two probe bakes at ``--cycles-samples`` (default 16) give Cycles' noise, and its time at the engine's noise
+is scaled from them by noise ∝ 1/√samples (the line printed says so).
 
     python scripts/bench_scale.py [--sizes 10k,200k,1m] [--corners] [--sensors 10000,40000] [--cycles 10k]
+                                  [--cycles-samples 16]
 """
 
 from __future__ import annotations
@@ -224,7 +227,8 @@ def cycles_ratio(size: str, probe: int = 16) -> str:
     cycles_noise = relative_noise(bakes[0]["element_radiance"], bakes[1]["element_radiance"])
     matched = probe * (cycles_noise / engine_noise) ** 2
     bake_s = bakes[0]["bake_s"] * matched / probe
-    return (f"Cycles at matched noise, {size} ({a['elements']:,} elements): engine per-element noise "
+    return (f"Cycles at matched noise (scaled from {probe}-sample bakes by noise ∝ 1/√samples), {size} "
+            f"({a['elements']:,} elements): engine per-element noise "
             f"{engine_noise:.2%} in {a['seconds']['total']:.1f} s; Cycles {cycles_noise:.2%} at {probe} samples "
             f"({bakes[0]['bake_s']:.1f} s) -> {matched:.0f} samples, ~{bake_s:.0f} s: "
             f"{bake_s / a['seconds']['total']:.0f}x the engine")
@@ -236,6 +240,9 @@ def main(argv=None):
     ap.add_argument("--corners", action="store_true",
                     help="also evaluate the Radiosity and Lighting colours at every corner (point sensors)")
     ap.add_argument("--cycles", help="sizes to compare with a Cycles bake at matched noise (needs bpy), e.g. 10k")
+    ap.add_argument("--cycles-samples", type=int, default=16,
+                    help="samples of the two Cycles probe bakes; the matched-noise time is scaled from them by "
+                         "noise ∝ 1/√samples (fewer samples: a faster, rougher figure at 200k and 1M)")
     ap.add_argument("--sensors", default="", help="work-plane sensor counts to time after the solve, e.g. 10000,40000")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
@@ -268,7 +275,7 @@ def main(argv=None):
         for count, (wall, cpu) in r["sensor_seconds"].items():
             print(f"      {int(count):,} work-plane sensors: {wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     for size in (args.cycles.split(",") if args.cycles else []):
-        print(cycles_ratio(size), flush=True)
+        print(cycles_ratio(size, args.cycles_samples), flush=True)
 
 
 if __name__ == "__main__":

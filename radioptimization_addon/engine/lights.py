@@ -103,10 +103,11 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
 
 
 def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radius: float = 0.0,
-                    threads: int | None = None):
+                    threads: int | None = None, front_only: bool = False):
     """Visibility and cos/r² of sample points (points, normals) towards a point light at
     ``light_pos``. A soft radius R makes it cos/(r² + R²): Cycles' soft falloff of a point/spot light of
-    radius R is d²/(d² + R²)."""
+    radius R is d²/(d² + R²). ``front_only``: only points whose normal faces the light cast a shadow ray
+    (sensors read their front side only; the others' back side is left dark)."""
     points, normals = points
     side = np.sign(np.einsum("nsk,nsk->ns", light_pos[None, None, :] - points, normals))
     # Lift the origin off the surface towards the light's side, then aim from the lifted point, so the
@@ -114,9 +115,9 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     origin = points + side[..., None] * normals * eps
     v = light_pos[None, None, :] - origin
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    blocked = caster.occluded(
-        origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3), np.maximum(r - 2 * eps, 0).reshape(-1), threads
-    ).reshape(r.shape)
+    cast = side > 0 if front_only else np.ones(r.shape, dtype=bool)
+    blocked = np.ones(r.shape, dtype=bool)
+    blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0), threads)
     # the geometric term of the point itself (not of the lifted origin): exact at the point
     v = light_pos[None, None, :] - points
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
@@ -191,8 +192,8 @@ def _soft_radius(lamp) -> float:
 
 
 def _point_source(lamp: PointLight, caster, points, eps, elements: Elements | None = None,
-                  threads: int | None = None) -> Source:
-    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads)
+                  threads: int | None = None, front_only: bool = False) -> Source:
+    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
     # Cycles: intensity c·P/(4π) W/sr (light_units.point_intensity) -> irradiance I·cosθ/r².
     per_watt = light_units.point_intensity(1.0)
     h = geo.per_side()
@@ -246,8 +247,8 @@ def _exact_near_point(h: np.ndarray, geo: SampleGeometry, points, elements: Elem
     h[sides] = exact[sides] * visible[sides]
 
 
-def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None) -> Source:
-    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads)
+def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False) -> Source:
+    geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
     reach = geo.per_side() > 0
     if lamp.model == "blender":
         # Cycles: on-axis P/(4π), smoothstep cone edge (light_units.blender_spot_intensity).
@@ -529,13 +530,15 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng, progress=Non
 
 
 def sources_at_points(scene: Scene, sources: list[Source], caster: RayCaster, points: np.ndarray,
-                      normals: np.ndarray, eps: float, visibility_samples: int, seed: int) -> list[Source]:
+                      normals: np.ndarray, eps: float, visibility_samples: int, seed: int,
+                      front_only: bool = False) -> list[Source]:
     """The scene's sources (``sources``, as build_sources made them) evaluated at M points with unit
     normals (M, 3) instead of on elements: each unit (2M, 3) holds the irradiance per unit strength
     along each normal in its first M rows (the rest: behind). Point and spot lights exactly (one shadow
     ray each); area lights and emissive meshes in closed form times the visible fraction of
     ``visibility_samples`` shadow rays per point. cos^n spots keep their sample geometry, so
-    ``cosn_unit`` and ``cosn_gradients`` work at the points as on elements."""
+    ``cosn_unit`` and ``cosn_gradients`` work at the points as on elements. ``front_only``: point and
+    spot lights cast shadow rays only from the points facing them (their rows behind stay 0)."""
     rng = np.random.default_rng([seed, 12])
     single = (points[:, None, :], normals[:, None, :])
     repeated = (np.repeat(points[:, None, :], visibility_samples, axis=1),
@@ -545,9 +548,9 @@ def sources_at_points(scene: Scene, sources: list[Source], caster: RayCaster, po
     out = []
     for src in sources:
         if src.kind == "point":
-            out.append(_point_source(lamps[id(src)], caster, single, eps))
+            out.append(_point_source(lamps[id(src)], caster, single, eps, front_only=front_only))
         elif src.kind in ("spot", "spot_blender"):
-            at = _spot_source(lamps[id(src)], caster, single, eps)
+            at = _spot_source(lamps[id(src)], caster, single, eps, front_only=front_only)
             if src.kind == "spot":  # keep the model's current state (an optimization may have moved it)
                 at.direction, at.exponent = src.direction.copy(), src.exponent
                 at.unit = at.cosn_unit(at.direction, at.exponent)[:, None] * at.color[None, :]

@@ -402,9 +402,10 @@ def _source_units(model, points, normals, vis: int, seed: int, emitters: dict[in
     eps = ray_offset(model.elements)
     index = {id(src): k for k, src in enumerate(model.sources)}
     lamps = [src for src in model.sources if src.kind in ("point", "spot", "spot_blender")]
-    # visibility_samples 1: lamps cast one shadow ray per point (the area sources are done below)
+    # visibility_samples 1: lamps cast one shadow ray per point (the area sources are done below), and
+    # only from the points that face them (the front rows are all that is read)
     at = sources_at_points(SimpleNamespace(point_lights=sc.point_lights, spot_lights=sc.spot_lights, area_lights=[]),
-                           lamps, model.caster, points, normals, eps, 1, seed)
+                           lamps, model.caster, points, normals, eps, 1, seed, front_only=True)
     for src, here in zip(lamps, at, strict=True):
         yield index[id(src)], here, here.unit[:m]
     for k, emitter in emitters.items():
