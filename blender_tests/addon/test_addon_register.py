@@ -264,3 +264,35 @@ def test_goal_list_operators(addon):
     assert bpy.ops.radiopt.goal_remove() == {"FINISHED"}
     with pytest.raises(RuntimeError, match="poll"):
         bpy.ops.radiopt.goal_remove()
+
+
+def test_every_stored_enum_item_keeps_its_number(addon):
+    """Each enum of the add-on's property groups stores the number STORED_NUMBERS gives its identifier
+    (not its position), and every enum with items is listed there: inserting an item cannot make a
+    saved file read back as a neighbour."""
+    from radioptimization_addon.blender import properties
+
+    seen = set()
+    for group in properties.CLASSES:
+        for prop in group.bl_rna.properties:
+            if prop.type != "ENUM" or prop.identifier == "rna_type":
+                continue
+            key = "sense" if prop.identifier.endswith("_sense") else prop.identifier
+            seen.add(key)
+            assert key in properties.STORED_NUMBERS, f"{group.__name__}.{prop.identifier}"
+            order = properties.STORED_NUMBERS[key]
+            assert {i.identifier: i.value for i in prop.enum_items} == {
+                i.identifier: order.index(i.identifier) for i in prop.enum_items}
+    assert seen == set(properties.STORED_NUMBERS)
+
+
+def test_a_saved_ratio_goal_reads_back_by_number(addon, tmp_path):
+    """A file stores the goal's stat as its number: 'ratio' comes back as 'ratio' after save and load."""
+    cb.reset_scene()
+    goal = bpy.context.scene.radiopt.goals.add()
+    goal.stat, goal.op, goal.value = "ratio", "<=", 5.0
+    path = str(tmp_path / "goal.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    goal = bpy.context.scene.radiopt.goals[0]
+    assert (goal.stat, goal.op, goal.value) == ("ratio", "<=", 5.0)

@@ -29,6 +29,36 @@ from ..engine import light_units
 from ..engine import problem as model
 from ..engine.photometry import LUMINOUS_EFFICACY, luminance
 
+# The number each enum item is stored under in .blend files (EnumProperty's 4-tuple item). Positional
+# numbers shift when an item is added in the middle (a saved goal's "ratio" read back as "uniformity");
+# these never change: a new item takes the next free number, a removed one leaves its number unused.
+STORED_NUMBERS = {
+    "sense": ("MIN", "MAX"),  # every objective term's <term>_sense
+    "role": ("NONE", "EMITTER", "REFLECTOR", "SPOT"),
+    "surface_class": ("AUTO", "WALL", "HORIZONTAL", "EXCLUDED"),
+    "quantity": ("radiosity", "illuminance", "luminance", "brightness"),
+    "stat": ("min", "max", "avg", "uniformity", "ratio"),
+    "op": (">=", "<=", "="),
+    "target": ("OBJECTS", "FACES", "WORK_PLANE"),
+    "facing": ("ANY", "UP", "DOWN", "SIDE"),
+    "preset": ("NONE", "office_filing", "office_writing", "office_technical_drawing", "office_cad",
+               "office_conference", "office_reception", "office_archives", "corridor"),
+    "method": ("auto", "lbfgsb", "slsqp", "trust-constr", "paper"),
+    "bake_mesh": ("OWN", "BAKE_COPY"),
+    "bake_attribute": ("RADIOSITY", "LIGHTING"),
+}
+
+
+def numbered(prop: str, items: list[tuple[str, str, str]]) -> list[tuple[str, str, str, int]]:
+    """``items`` with each identifier's stored number from STORED_NUMBERS[prop] (a new identifier must be
+    given its number there first: a KeyError at import says which)."""
+    numbers = {ident: k for k, ident in enumerate(STORED_NUMBERS[prop])}
+    missing = [ident for ident, *_ in items if ident not in numbers]
+    if missing:
+        raise KeyError(f"enum '{prop}': give {missing} a number in STORED_NUMBERS")
+    return [(ident, name, desc, numbers[ident]) for ident, name, desc in items]
+
+
 ROLES = [
     ("NONE", "None", "Fixed: the object keeps its settings"),
     ("EMITTER", "Free Emitter", "The power of this light (or emission strength of this emissive mesh) is free"),
@@ -159,7 +189,8 @@ def _term_property_group():
             default=1.0 if ident == "power" else 0.0, min=0.0, soft_max=10.0,
         )
         annotations[f"{ident}_sense"] = EnumProperty(
-            name=f"{label} Sense", items=SENSES, default=sense, description=f"Minimize or maximize {label.lower()}"
+            name=f"{label} Sense", items=numbered("sense", SENSES), default=sense,
+            description=f"Minimize or maximize {label.lower()}",
         )
     return type("RADIOPT_PG_objective", (bpy.types.PropertyGroup,), {"__annotations__": annotations})
 
@@ -172,9 +203,10 @@ class RADIOPT_PG_object(bpy.types.PropertyGroup):
         name="Include", default=True,
         description="Take part in the radiosity model (off: the object is ignored, as if hidden from rendering)",
     )
-    role: EnumProperty(name="Role", items=ROLES, default="NONE", description="What the optimizer may change")
+    role: EnumProperty(name="Role", items=numbered("role", ROLES), default="NONE",
+                       description="What the optimizer may change")
     surface_class: EnumProperty(
-        name="Surface Class", items=SURFACE_CLASSES, default="AUTO",
+        name="Surface Class", items=numbered("surface_class", SURFACE_CLASSES), default="AUTO",
         description="How the perception terms classify this object's surfaces",
     )
     power_min: FloatProperty(name="Min Power", default=0.0, min=0.0, soft_max=10000.0,
@@ -236,15 +268,16 @@ class RADIOPT_PG_goal(bpy.types.PropertyGroup):
                             update=_target_changed)
     collection: PointerProperty(name="Collection", type=bpy.types.Collection,
                                 description="Every mesh object of this collection (and its children)")
-    quantity: EnumProperty(name="Quantity", items=QUANTITIES, default="illuminance")
-    stat: EnumProperty(name="Statistic", items=STATS, default="avg")
-    op: EnumProperty(name="Operator", items=OPS, default=">=")
+    quantity: EnumProperty(name="Quantity", items=numbered("quantity", QUANTITIES), default="illuminance")
+    stat: EnumProperty(name="Statistic", items=numbered("stat", STATS), default="avg")
+    op: EnumProperty(name="Operator", items=numbered("op", OPS), default=">=")
     value: FloatProperty(name="Value", default=300.0, min=0.0, soft_max=10000.0,
                          description="Asked value, in the quantity's unit (a uniformity: a number in [0, 1])")
     enabled: BoolProperty(name="Enabled", default=True)
     # What the goal targets (design.md §3 "Goal targets")
-    target: EnumProperty(name="Target", items=GOAL_TARGETS, default="OBJECTS", update=_target_changed)
-    facing: EnumProperty(name="Facing", items=FACINGS, default="ANY", update=_target_changed)
+    target: EnumProperty(name="Target", items=numbered("target", GOAL_TARGETS), default="OBJECTS",
+                         update=_target_changed)
+    facing: EnumProperty(name="Facing", items=numbered("facing", FACINGS), default="ANY", update=_target_changed)
     within_deg: FloatProperty(name="Within", default=model.FACING_DEFAULT_DEG, min=0.1, max=90.0, subtype="NONE",
                               description="Largest angle (degrees) between a face's normal and the facing direction",
                               update=_target_changed)
@@ -260,7 +293,7 @@ class RADIOPT_PG_goal(bpy.types.PropertyGroup):
     plane_spacing: FloatProperty(name="Spacing", default=0.0, min=0.0, soft_max=2.0, unit="LENGTH",
                                  description="Distance between the grid points (0: EN 12464-1's rule "
                                              "0.2 · 5^log10(d) m for the longer side d)")
-    preset: EnumProperty(name="Preset", items=TASK_PRESETS, default="NONE",
+    preset: EnumProperty(name="Preset", items=numbered("preset", TASK_PRESETS), default="NONE",
                          description="The EN 12464-1 task this goal comes from (its requirement is shown in reports)")
     target_text: StringProperty(name="Targets", description="What the goal targets (faces, area)")
     # Last result
@@ -326,9 +359,10 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
     # Bake (design.md "Bakes")
     bake_mesh: EnumProperty(
         name="Bake Mesh", default="OWN",
-        items=(("OWN", "Own Mesh", "Colour attributes on each object's own mesh corners"),
-               ("BAKE_COPY", "Bake Copy", "Also a welded copy 'NAME Bake' per lit object, subdivided where the "
-                                          "lighting varies, in the collection 'Radioptimization Bake'")),
+        items=numbered("bake_mesh", [
+            ("OWN", "Own Mesh", "Colour attributes on each object's own mesh corners"),
+            ("BAKE_COPY", "Bake Copy", "Also a welded copy 'NAME Bake' per lit object, subdivided where the "
+                                       "lighting varies, in the collection 'Radioptimization Bake'")]),
     )
     bake_max_error: FloatProperty(
         name="Max Error", default=0.02, min=0.001, max=1.0, subtype="FACTOR",
@@ -337,8 +371,9 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
     )
     bake_attribute: EnumProperty(
         name="Active Colours", default="RADIOSITY",
-        items=(("RADIOSITY", "Radiosity", "Outgoing radiance B/pi (what a Cycles DIFFUSE bake stores)"),
-               ("LIGHTING", "Lighting", "Irradiance/pi: the light without the surface colour (lightmaps)")),
+        items=numbered("bake_attribute", [
+            ("RADIOSITY", "Radiosity", "Outgoing radiance B/pi (what a Cycles DIFFUSE bake stores)"),
+            ("LIGHTING", "Lighting", "Irradiance/pi: the light without the surface colour (lightmaps)")]),
         description="The colour attribute made active: shown in the viewport and exported by glTF as COLOR_0",
     )
     bake_display: BoolProperty(
@@ -347,7 +382,7 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
                     "as 'NAME Display' and make that the active one, for engines that expect 0-1 sRGB colours",
     )
     # Optimizer
-    method: EnumProperty(name="Method", items=METHODS, default="auto")
+    method: EnumProperty(name="Method", items=numbered("method", METHODS), default="auto")
     max_iterations: IntProperty(name="Max Iterations", default=200, min=_OPTIMIZER["max_iterations"].lo,
                                 max=_OPTIMIZER["max_iterations"].hi, soft_max=2000)
     multi_start: IntProperty(name="Starts", default=2, min=_OPTIMIZER["multi_start"].lo,
