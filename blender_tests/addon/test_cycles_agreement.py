@@ -21,6 +21,7 @@ from addon_scenes import grid_quad, room_quads  # noqa: E402
 from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # noqa: E402
+from radioptimization_addon.engine.sensors import corner_light  # noqa: E402
 
 ROOM = (3.0, 4.0, 2.7)
 # Cycles bakes of whole rooms at many samples: run on the 3.11 line only (pyproject.toml, lines).
@@ -46,11 +47,23 @@ def build_room(cuts=8):
     return objs + [top]
 
 
-def compare(objs, settings: Settings, samples=SAMPLES):
-    baked = cb.bake_diffuse(objs, samples=samples)
+def compare(objs, settings: Settings, samples=SAMPLES, written=False, corner_samples=0):
+    """{object: (object error, median vertex error)} of the engine's corner radiance against a Cycles bake
+    at ``samples``. ``written``: the values the add-on writes (point sensors at the corners,
+    ``corner_light``) instead of the light-mesh elements interpolated to the corners. ``corner_samples``:
+    an object with few corners is baked at more samples, so that corners × samples reaches it (Cycles
+    seeds its noise per vertex: a 6-quad box's mean over its 8 vertices is noisy at 128 samples)."""
+    groups = {}
+    for ob in objs:
+        n = max(int(corner_samples // max(len(ob.data.loops), 1)), samples)
+        groups.setdefault(1 << (n - 1).bit_length(), []).append(ob)  # a power of two
+    baked = {}
+    for count, group in groups.items():
+        baked.update(cb.bake_diffuse(group, samples=count))
     scene, _ = extract_scene(bpy.context)
     model = RadiosityModel(scene, settings)
-    corners = model.corner_radiance(model.solve())
+    solution = model.solve()
+    corners = corner_light(model, solution).radiance if written else model.corner_radiance(solution)
     report = {}
     for ob in objs:
         eng = luminance(corners[ob.name])
@@ -123,13 +136,19 @@ def uv_sphere(name, center, radius, segments, material):
     return cb.make_mesh_object(name, verts, faces, material)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 12 target not met: measured the textured floor 15% and the desk 8% off Cycles (walls, ceiling, "
-    "sphere and vase within 5%); the engine's figures here are within 0.7% of main's, so not from this change"))
 def test_furnished_room_with_led_strip_textured_floor_and_high_poly_props():
     """Issue 12: an artist's room (a two-tone textured floor, a desk, a 16k-triangle sphere and a
     smaller vase, a 2.4 m emissive LED strip touching the wall, three lamps) within 5% of Cycles per
-    object."""
+    object, for the colours the add-on writes (point sensors at the corners).
+
+    What it measured before the fixes (engine / Cycles, per-object mean): the floor 1.16 — Cycles blends
+    an 8-bit sRGB texture's stored values before decoding, so on this checker it reflects 10% less than
+    the mean of the decoded texels the engine used (the texture is now sampled per triangle and corner
+    as Cycles does); the desk 1.08 interpolated from elements and, through its top's indirect light
+    mixing in the dark inside of the box (its underside's back side), 31% low on the top against a
+    1024-sample bake of a cut copy. The desk has 24 corners on 8 vertices and Cycles seeds its noise per
+    vertex: at 128 samples its mean read 7.5% under the same bake at 2048 samples, so small objects
+    are baked at more samples here (``corner_samples``)."""
     cb.reset_scene()
     white = cb.diffuse_material("White", (0.7, 0.7, 0.7))
     objs = room_quads(ROOM, 8, white)
@@ -165,6 +184,7 @@ def test_furnished_room_with_led_strip_textured_floor_and_high_poly_props():
     configure_bounces()
     # per-object averages over thousands of corners: 128 samples keep Cycles' noise well under 1% there
     report = compare([*objs, desk, sphere, vase], Settings(max_element_size=0.2, rays_per_side=256,
-                                                           area_samples=64), samples=128)
+                                                           area_samples=64), samples=128, written=True,
+                     corner_samples=1 << 16)
     bad = {k: v for k, v in report.items() if v[0] > 0.05}
     assert not bad, f"(object error, median vertex error) beyond 5% per object: {bad}; all: {report}"

@@ -14,9 +14,10 @@ if str(Path(__file__).resolve().parent) not in sys.path:
 import cycles_bake as cb  # noqa: E402
 from mathutils import Euler, Vector  # noqa: E402
 
-from radioptimization_addon.blender.extract import extract_scene, srgb_to_linear  # noqa: E402
+from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
 from radioptimization_addon.engine import light_units as lu  # noqa: E402
 from radioptimization_addon.engine.errors import InputError  # noqa: E402
+from radioptimization_addon.engine.textures import srgb_to_linear  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 
@@ -255,10 +256,69 @@ def test_image_texture_is_averaged():
     quad("Data", cb.image_diffuse_material("n", data_img, "diffuse"))
     scene, warnings = extract()
     assert warnings == []
-    stored = np.floor(px[..., :3].reshape(-1, 3) * 255 + 0.5) / 255  # 8-bit storage
+    stored = np.floor(px[..., :3] * 255 + 0.5) / 255  # 8-bit storage
     np.testing.assert_allclose(scene.mesh("Float").reflectance[0], px[..., :3].reshape(-1, 3).mean(0), rtol=1e-6)
-    np.testing.assert_allclose(scene.mesh("Byte").reflectance[0], srgb_to_linear(stored).mean(0) * F05, rtol=1e-5)
-    np.testing.assert_allclose(scene.mesh("Data").reflectance[0], stored.mean(0), rtol=1e-5)
+    # an 8-bit sRGB image: Cycles decodes after blending the stored texels, so its area mean is the mean
+    # of the decoded bilinear blend (here on a fine grid over the periodic image), not of decoded texels
+    np.testing.assert_allclose(scene.mesh("Byte").reflectance[0], decoded_blend_mean(stored) * F05, rtol=2e-3)
+    np.testing.assert_allclose(scene.mesh("Data").reflectance[0], stored.reshape(-1, 3).mean(0), rtol=1e-5)
+    assert scene.mesh("Byte").corner_reflectance is None  # no UV map: the mean everywhere
+
+
+def decoded_blend_mean(stored, n=400):
+    """Area mean of sRGB-decoded bilinear blends of a periodic (H, W, 3) image, on an n × n grid."""
+    h, w = stored.shape[:2]
+    x, y = (np.arange(n) + 0.5) / n * w - 0.5, (np.arange(n) + 0.5) / n * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[None, :, None], (y - y0)[:, None, None]
+    blend = sum(wgt * stored[np.ix_((y0 + dy) % h, (x0 + dx) % w)]
+                for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy),
+                                    (1, 1, fx * fy)))
+    return srgb_to_linear(blend).reshape(-1, 3).mean(0)
+
+
+def test_image_texture_through_uvs_matches_cycles_vertex_bake():
+    """A 4 × 4 two-tone sRGB checker spread once over a 3 × 3-face quad: each corner's albedo is the
+    texture at its UV as Cycles' vertex bake multiplies it (measured: DIFFUSE with / without colour),
+    each triangle's the texture's mean over it, and the light mesh clusters the textured floor as one
+    material."""
+    px = np.ones((4, 4, 4))
+    checker = (np.add.outer(np.arange(4), np.arange(4)) % 2).astype(bool)
+    px[..., :3] = np.where(checker[..., None], (0.8, 0.6, 0.3), (0.2, 0.25, 0.1))
+    mat = cb.image_diffuse_material("Tiles", cb.make_image("Tiles", px), "diffuse")
+    size, cuts = 1.0, 3
+    s = np.linspace(0, size, cuts + 1)
+    verts = [(x, y, 0.0) for y in s for x in s]
+    faces = [(j * 4 + i, j * 4 + i + 1, (j + 1) * 4 + i + 1, (j + 1) * 4 + i) for j in range(cuts) for i in range(cuts)]
+    floor = cb.make_mesh_object("Floor", verts, faces, mat)
+    uv = floor.data.uv_layers.new(name="UVMap")
+    corner_xy = cb.corner_positions(floor)[:, :2] / size
+    uv.data.foreach_set("uv", corner_xy.astype(np.float32).ravel())
+    cb.add_light("P", "POINT", (0.5, 0.5, 1.0), 100.0)
+    scene, warnings = extract()
+    assert warnings == []
+    m = scene.mesh("Floor")
+    albedo = cb.bake_diffuse([floor], samples=4)["Floor"] / cb.bake_diffuse([floor], samples=4, color=False)["Floor"]
+    np.testing.assert_allclose(m.corner_reflectance, albedo, rtol=0.003)
+    # each triangle: the decoded blend averaged over its UV triangle (fine barycentric grid)
+    stored = np.floor(px[..., :3] * 255 + 0.5) / 255
+    a, b = np.meshgrid((np.arange(60) + 0.5) / 60, (np.arange(60) + 0.5) / 60)
+    inside = a + b < 1
+    bary = np.column_stack([1 - a[inside] - b[inside], a[inside], b[inside]])
+    tri_uv = corner_xy[m.triangles]
+    pts = np.einsum("pc,tcd->tpd", bary, tri_uv) * 4 - 0.5
+    x0, y0 = np.floor(pts[..., 0]).astype(int), np.floor(pts[..., 1]).astype(int)
+    fx, fy = (pts[..., 0] - x0)[..., None], (pts[..., 1] - y0)[..., None]
+    blend = sum(wgt * stored[(y0 + dy) % 4, (x0 + dx) % 4]
+                for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy),
+                                    (1, 1, fx * fy)))
+    np.testing.assert_allclose(m.reflectance, srgb_to_linear(blend).mean(axis=1), rtol=0.01)
+    assert np.ptp(m.reflectance[:, 0]) > 0.1  # the triangles do differ
+    from radioptimization_addon.engine.meshing import build_elements
+
+    elements = build_elements(scene, 2.0)  # one element for the whole floor: one material, its area mean
+    assert elements.count == 1
+    np.testing.assert_allclose(elements.reflectance[0], m.reflectance.mean(0), rtol=1e-9)  # equal areas
 
 
 def test_image_average_matches_cycles():

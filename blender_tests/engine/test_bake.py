@@ -73,6 +73,28 @@ def test_corner_values_agree_with_a_full_gather_at_every_corner():
             assert np.median(rel) < limit, (final, name, np.median(rel))
 
 
+def test_slab_top_does_not_read_the_dark_inside_of_its_box():
+    """A closed 5 cm desk slab (a box of 6 quads) in a room: the indirect light at its top's corners
+    comes from the top's elements, not from the underside's back side (the dark inside of the box, which
+    faces up too and lies within the interpolation's reach). Against a full gather at every top corner:
+    within 3% on average (it read 27% low here, and 31% in a furnished room, before)."""
+    x0, x1, y0, y1, z0, z1 = 0.8, 2.2, 1.2, 2.0, 0.70, 0.75
+    v = [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0), (x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)]
+    box = MeshObject.from_polygons("Desk", v, [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6),
+                                               (3, 0, 4, 7)], 0.5)
+    model = RadiosityModel(Scene(meshes=[*room((3.0, 4.0, 2.7), 8, 8, rho=0.7), box],
+                                 point_lights=[PointLight("L", (1.5, 3.0, 2.3), 200.0)]),
+                           Settings(max_element_size=0.2, rays_per_side=256))
+    sol = model.solve()
+    ref = corner_radiance(model, sol, corner_sensors(model, names=["Desk"], gather_rays=4096))["Desk"]
+    got = corner_light(model, sol, names=["Desk"]).radiance["Desk"]
+    top = box.vertices[box.corner_vertex][:, 2] > z1 - 1e-9
+    top &= np.repeat(np.arange(6), 4) == 1  # the top face's corners
+    assert top.sum() == 4
+    ratio = got[top, 1].mean() / ref[top, 1].mean()
+    assert ratio == pytest.approx(1.0, abs=0.03), ratio
+
+
 def test_final_quality_removes_the_mottle_on_a_wall():
     """A wall lit only by reflected light (the lamp lies in its plane): the corner colours of two runs
     with different seeds differ by the Monte Carlo noise of each. Final quality brings that noise

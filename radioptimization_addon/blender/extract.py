@@ -20,9 +20,12 @@ Materials -> per triangle diffuse albedo (``reflectance``) and emitted radiance 
       (1 − Metallic) × (1 − Transmission Weight); emission ``Emission Color × Emission Strength``.
     - Diffuse BSDF: its colour. Emission shader: colour × strength, albedo 0.
     - Add Shader / Mix Shader (constant factor) of the above combine linearly.
-    - A colour input linked to an Image Texture is the average of the image's pixels (8-bit sRGB images
-      are decoded to linear first, as Cycles does; float images are already scene linear); linked to an
-      RGB node, that node's colour.
+    - A colour input linked to an Image Texture (flat projection, read through the mesh's UV map: the
+      Vector input unlinked, or linked to a UV Map node or a Texture Coordinate's UV) is sampled as
+      Cycles samples it (``engine/textures.py``: the stored values blended, then 8-bit sRGB decoded):
+      each triangle gets the texture's area mean over it, each corner the value at its UV
+      (``MeshObject.corner_reflectance``). Without a UV map, or through other coordinates, the image's
+      area mean. Float images are already scene linear. Linked to an RGB node, that node's colour.
     - No material (or an empty slot): Cycles' default surface, a Principled BSDF of base colour 0.8, so
       albedo 0.8 × 0.9626. A material without a node tree (or, before Blender 5, with ``use_nodes``
       off): its viewport ``diffuse_color``. Any other setup falls back to ``diffuse_color`` with a
@@ -72,6 +75,7 @@ import numpy as np
 from ..engine import light_units
 from ..engine.errors import InputError
 from ..engine.scene import SURFACE_CLASSES, AreaLight, MeshObject, PointLight, Scene, SpotLight
+from ..engine.textures import Albedo, ImageTexture
 from .spot_writeback import light_nodes_in_use
 
 # Cycles' surface for objects without a material: a Principled BSDF, base colour 0.8, Specular IOR Level
@@ -237,12 +241,6 @@ def _object_surface_class(obj) -> str | None:
     return value.lower() if isinstance(value, str) else None
 
 
-def srgb_to_linear(values: np.ndarray) -> np.ndarray:
-    """The sRGB transfer function, decoding: what Cycles does to an 8-bit sRGB texture."""
-    v = np.asarray(values, dtype=np.float32)
-    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
-
-
 def _flag(idblock, attr: str, default: bool) -> bool:
     """A boolean property that may be deprecated (``use_nodes`` in Blender 5) or missing."""
     with warnings.catch_warnings():
@@ -299,7 +297,8 @@ class _Extractor:
         self.lights: list[tuple[object, str, bool]] = []
         self.geometry_cache: dict[int, tuple] = {}
         self.material_cache: dict[int, tuple] = {}
-        self.image_cache: dict[int, np.ndarray] = {}
+        self.image_cache: dict[tuple, ImageTexture] = {}
+        self.uv_cache: dict[tuple, np.ndarray | None] = {}
         self.notes: list[str] = []
         self.material_notes: dict[tuple[str, str], list[str]] = {}
         self.base_names: dict[str, str] = {}
@@ -331,6 +330,8 @@ class _Extractor:
             if geom is None:
                 geom = self.geometry_cache[key] = _read_geometry(mesh)
             slot_materials = [s.material for s in ob.material_slots] or list(mesh.materials)
+            looks = [self.material(mat, name) for mat in slot_materials]
+            uv_maps = self._uv_maps(mesh, looks, key)
         else:
             mesh = ob.to_mesh()
             try:
@@ -338,6 +339,8 @@ class _Extractor:
                 slot_materials = [s.material for s in ob.material_slots] or (
                     list(mesh.materials) if mesh is not None else []
                 )
+                looks = [self.material(mat, name) for mat in slot_materials]
+                uv_maps = self._uv_maps(mesh, looks, None) if mesh is not None else {}
             finally:
                 ob.to_mesh_clear()
         if geom is None or len(geom[2]) == 0:
@@ -352,10 +355,11 @@ class _Extractor:
         emit_table = np.zeros((max(n, 1), 3))
         if n == 0:
             refl_table[:] = DEFAULT_ALBEDO
-        for i, mat in enumerate(slot_materials):
-            refl_table[i], emit_table[i] = self.material(mat, name)
+        for i, (refl, emit) in enumerate(looks):
+            refl_table[i], emit_table[i] = refl.mean() if isinstance(refl, Albedo) else refl, emit
         idx = np.clip(mat_index, 0, max(n - 1, 0))
         emission = emit_table[idx]
+        reflectance, corner_reflectance = _textured_albedo(looks, refl_table, idx, tris, len(corner_vertex), uv_maps)
         # The engine's emission is radiance per unit of the object's emission strength S (the
         # Strength input the add-on's power variable drives): S = the largest emission strength among
         # its materials, so materials keep their ratios when S changes.
@@ -372,17 +376,39 @@ class _Extractor:
                 vertices=world,
                 corner_vertex=corner_vertex,
                 triangles=tris,
-                reflectance=refl_table[idx],
+                reflectance=reflectance,
                 emission=emission / strength if np.any(emission) else None,
                 emission_strength=strength,
                 polygon_of_triangle=poly,
                 materials=tuple(mat.name if mat is not None else "" for mat in slot_materials),
                 material_index=idx if n else np.full(len(tris), -1),
                 face_attributes=face_attributes,
+                corner_reflectance=corner_reflectance,
             ),
             name,
             is_instance,
         ))
+
+    def _uv_maps(self, mesh, looks, key) -> dict[str, np.ndarray | None]:
+        """{UV map name: (L, 2) corner UVs or None if the mesh lacks it} for the maps the textured
+        materials in ``looks`` read ("" = the render UV map); cached per mesh when ``key`` is given."""
+        names = {t.uv_map for refl, _ in looks if isinstance(refl, Albedo) for _, t in refl.terms}
+        out = {}
+        for uv_name in names:
+            if key is not None and (key, uv_name) in self.uv_cache:
+                out[uv_name] = self.uv_cache[key, uv_name]
+                continue
+            layers = mesh.uv_layers
+            layer = layers.get(uv_name) if uv_name else next((lay for lay in layers if lay.active_render), None)
+            uv = None
+            if layer is not None and len(mesh.loops):
+                uv = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+                layer.uv.foreach_get("vector", uv)
+                uv = uv.reshape(-1, 2).astype(np.float64)
+            out[uv_name] = uv
+            if key is not None:
+                self.uv_cache[key, uv_name] = uv
+        return out
 
     def add_hidden(self, original, depsgraph):
         """An object that renders but is hidden in the viewport: evaluated if the depsgraph has it
@@ -457,7 +483,7 @@ class _Extractor:
             return self._color(node.inputs["Color"], issues), np.zeros(3)
         if kind == "ShaderNodeEmission":
             strength = self._value(node.inputs["Strength"], issues)
-            color = self._color(node.inputs["Color"], issues)
+            color = _plain(self._color(node.inputs["Color"], issues))
             return np.zeros(3), light_units.emission_radiance(strength, color)
         if kind in ("ShaderNodeAddShader", "ShaderNodeMixShader"):
             if kind == "ShaderNodeMixShader":
@@ -496,7 +522,7 @@ class _Extractor:
         strength = self._value(inp["Emission Strength"], issues)
         emit = np.zeros(3)
         if strength != 0:
-            emit = light_units.emission_radiance(strength, self._color(inp["Emission Color"], issues))
+            emit = light_units.emission_radiance(strength, _plain(self._color(inp["Emission Color"], issues)))
         return refl, np.asarray(emit, dtype=np.float64)
 
     def _value(self, socket, issues) -> float:
@@ -508,7 +534,9 @@ class _Extractor:
         issues.append(f"input '{socket.name}' is linked to '{node.name}'; using its unlinked value")
         return float(socket.default_value)
 
-    def _color(self, socket, issues) -> np.ndarray:
+    def _color(self, socket, issues):
+        """The colour feeding a socket: an RGB array, or an ``Albedo`` when an image texture read through UVs
+        feeds it (``_plain`` makes that its mean where a plain colour is needed)."""
         node = _source_node(socket)
         if node is None:
             return np.array(socket.default_value[:3], dtype=np.float64)
@@ -520,13 +548,21 @@ class _Extractor:
                 raise _Unsupported(f"input '{socket.name}' is linked to the image's {link_from.name} output")
             if node.image is None:
                 raise _Unsupported(f"image texture node '{node.name}' has no image")
-            return self._image_average(node.image, issues)
+            texture = self._image_texture(node, issues)
+            uv_map = _texture_uv_map(node)
+            if uv_map is None:
+                return texture.mean()
+            texture.uv_map = uv_map
+            return Albedo.of(texture)
         raise _Unsupported(f"input '{socket.name}' is linked to '{node.name}' ({node.bl_idname})")
 
-    def _image_average(self, image, issues) -> np.ndarray:
-        key = image.as_pointer()
-        avg = self.image_cache.get(key)
-        if avg is None:
+    def _image_texture(self, node, issues) -> ImageTexture:
+        """The node's image as stored (a fresh ImageTexture sharing the cached pixels and mean)."""
+        image = node.image
+        extension = str(getattr(node, "extension", "REPEAT"))
+        key = (image.as_pointer(), extension)
+        cached = self.image_cache.get(key)
+        if cached is None:
             n = len(image.pixels)
             channels = int(image.channels) or 4
             if n == 0 or n % channels:
@@ -536,15 +572,20 @@ class _Extractor:
             px = px.reshape(-1, channels)
             rgb = px[:, :3] if channels >= 3 else np.repeat(px[:, :1], 3, axis=1)
             space = image.colorspace_settings.name
-            if not (image.is_float or getattr(image.colorspace_settings, "is_data", False)
-                    or space in _RAW_COLORSPACES):
-                if space != "sRGB":
-                    issues.append(f"image '{image.name}' colour space '{space}' is decoded as sRGB")
-                rgb = srgb_to_linear(rgb)
+            srgb = not (image.is_float or getattr(image.colorspace_settings, "is_data", False)
+                        or space in _RAW_COLORSPACES)
+            if srgb and space != "sRGB":
+                issues.append(f"image '{image.name}' colour space '{space}' is decoded as sRGB")
             if image.source == "TILED":
-                issues.append(f"image '{image.name}' is tiled (UDIM); only its first tile is averaged")
-            avg = self.image_cache[key] = rgb.astype(np.float64).mean(axis=0)
-        return avg.copy()
+                issues.append(f"image '{image.name}' is tiled (UDIM); only its first tile is read")
+            width, height = (int(v) for v in image.size)
+            if width * height != len(rgb):
+                width, height = len(rgb), 1
+            cached = self.image_cache[key] = ImageTexture(rgb.reshape(height, width, 3), srgb=srgb,
+                                                          extension=extension)
+        texture = ImageTexture(cached.pixels, cached.srgb, cached.extension)
+        texture._mean = cached.mean()
+        return texture
 
     # ---- lights
     def add_light(self, ob, name: str, matrix: np.ndarray, is_instance: bool):
@@ -671,6 +712,49 @@ def _read_geometry(mesh):
             face_attributes[attr.name] = values[poly]
     return (co.reshape(-1, 3).astype(np.float64), corner_vertex.astype(np.int64),
             loops.reshape(-1, 3).astype(np.int64), poly, mat_index, face_attributes)
+
+
+def _plain(color) -> np.ndarray:
+    """An RGB array for a colour that may be a textured ``Albedo`` (its mean)."""
+    return color.mean() if isinstance(color, Albedo) else color
+
+
+def _texture_uv_map(node) -> str | None:
+    """The UV map an Image Texture node reads ("" = the render UV map), or None when it is not read
+    through UVs as they are (another projection or coordinates, a mapping in between)."""
+    if getattr(node, "projection", "FLAT") != "FLAT":
+        return None
+    vector = node.inputs.get("Vector")
+    source = _source_node(vector) if vector is not None else None
+    if source is None:
+        return ""
+    if source.bl_idname == "ShaderNodeUVMap":
+        return str(source.uv_map)
+    if source.bl_idname == "ShaderNodeTexCoord" and vector.links[0].from_socket.name == "UV":
+        return ""
+    return None
+
+
+def _textured_albedo(looks, refl_table, idx, tris, corners: int, uv_maps):
+    """(per-triangle reflectance (T, 3), per-corner reflectance (L, 3) or None) of a mesh whose slots have
+    the looks (albedo, emission) and triangles the slots ``idx``: a textured slot's triangles get the
+    texture's area mean over their UVs and its corners the value at their UV (``engine/textures.py``);
+    other slots, and textured ones whose UV map the mesh lacks, their (mean) colour."""
+    reflectance = refl_table[idx]
+    textured = [i for i, (refl, _) in enumerate(looks) if isinstance(refl, Albedo)
+                and all(uv_maps.get(t.uv_map) is not None for _, t in refl.terms)]
+    if not textured:
+        return reflectance, None
+    corner_slot = np.full(corners, -1, dtype=np.int64)
+    corner_slot[tris.reshape(-1)] = np.repeat(idx, 3)
+    corner_reflectance = refl_table[np.maximum(corner_slot, 0)]
+    for i in textured:
+        albedo = looks[i][0]
+        on = np.nonzero(idx == i)[0]
+        at = np.nonzero(corner_slot == i)[0]
+        reflectance[on] = albedo.over_triangles(lambda t, on=on: uv_maps[t.uv_map][tris[on]])
+        corner_reflectance[at] = albedo.at_corners(lambda t, at=at: uv_maps[t.uv_map][at])
+    return reflectance, corner_reflectance
 
 
 def _output_node(tree):

@@ -7,7 +7,8 @@ values are read. Two steps, both sized by ``max_element_size`` s over the surfac
    length into strips, the others bisected at the midpoint of their longest edge, never into k²
    slivers. The results, and every triangle that was small already, are the *pieces*: the true
    surface, triangle for triangle.
-2. Pieces are clustered into elements by object, material (reflectance and emission), normal
+2. Pieces are clustered into elements by object, material (reflectance and emission; one textured
+   material is one, its elements get the area mean of their triangles' reflectance), normal
    direction (24 bins of a cube map, about ±30°) and position (cells of side ``CELL_FRACTION``·s,
    anchored at the object's bounding box), by the centre of each piece. A 31k-face Suzanne becomes a
    few hundred elements; a single large quad becomes its split triangles.
@@ -198,8 +199,7 @@ def _object_pieces(oid: int, m, max_element_size: float):
     idx = np.nonzero(good)[0]
     if not len(idx):
         return None, dropped, 0
-    material = np.unique(np.hstack([m.reflectance[idx], m.emission[idx]]), axis=0, return_inverse=True)[1]
-    material = np.asarray(material).reshape(-1)
+    material = m.material_groups(idx)
     ptri, pbary, local = split_long_triangles(tri[idx], max_element_size)
     cross, norm = _triangle_geometry(ptri)
     keep = norm > 1e-14
@@ -255,7 +255,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
     centre = piece_tri.mean(axis=1) * piece_area[:, None]
     centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
     source = cat["source"][order]
-    reflectance = _per_element(scene, object_id, source[first], "reflectance")
+    reflectance = _piece_area_mean(scene, cat["key"][order, 0], source, piece_area, piece_element, area)
     emission = _per_element(scene, object_id, source[first], "emission")
     surface_class = np.where(np.abs(normal[:, 2]) >= HORIZONTAL_COS, CLASS_HORIZONTAL, CLASS_WALL)
     override = np.array([m.surface_class for m in scene.meshes], dtype=object)[object_id]
@@ -282,6 +282,19 @@ def _per_element(scene: Scene, object_id: np.ndarray, source: np.ndarray, field:
         sel = object_id == oid
         out[sel] = getattr(scene.meshes[oid], field)[source[sel]]
     return out
+
+
+def _piece_area_mean(scene: Scene, piece_object: np.ndarray, source: np.ndarray, piece_area: np.ndarray,
+                     piece_element: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Per element (N, 3): the area-weighted mean reflectance of its pieces' source triangles (a textured
+    material's triangles differ; elsewhere it is the uniform value of the element's material)."""
+    value = np.zeros((len(source), 3))
+    for oid in np.unique(piece_object):
+        sel = piece_object == oid
+        value[sel] = scene.meshes[oid].reflectance[source[sel]]
+    weighted = value * piece_area[:, None]
+    total = np.stack([np.bincount(piece_element, weighted[:, c], minlength=len(area)) for c in range(3)], 1)
+    return total / area[:, None]
 
 
 def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) -> tuple[int, int]:
@@ -311,8 +324,7 @@ def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) ->
         small = ~large
         pieces += bisected + int(small.sum())
         if small.any():
-            material = np.unique(np.hstack([m.reflectance[good][small], m.emission[good][small]]), axis=0,
-                                 return_inverse=True)[1]
+            material = m.material_groups(np.nonzero(good)[0][small])
             centre = tri[small].mean(axis=1)
             cell = np.floor((centre - tri.reshape(-1, 3).min(axis=0)) / (CELL_FRACTION * s)).astype(np.int64)
             key = np.column_stack([np.asarray(material).reshape(-1), normal_bins(cross[small] / norm[small, None]),

@@ -4,7 +4,9 @@ Nothing here knows Blender. The Blender layer (``blender/extract.py``) fills the
 depsgraph; tests and benchmarks build them directly.
 
 Units (design.md §2):
-- ``reflectance``: diffuse albedo per triangle and RGB channel (0..1).
+- ``reflectance``: diffuse albedo per triangle and RGB channel (0..1): what the light transport reflects
+  (for an image texture, its area mean over the triangle). ``corner_reflectance`` (optional, per corner):
+  the albedo where a corner is read (an image texture at the corner's UV), which corner colours multiply.
 - ``emission``: emitted *radiance* per triangle and channel, W/(m²·sr) per side, per unit of the object's
   ``emission_strength`` S: the radiance is ``emission·S``. Cycles' emission shader of strength S and
   colour c gives radiance c·S on both sides of a face, so the Blender layer passes ``emission = c`` and
@@ -44,6 +46,7 @@ class MeshObject:
     materials: tuple = ()  # material slot names (goal targets: faces by material)
     material_index: np.ndarray | None = None  # (T,) int, index into ``materials`` (-1: none)
     face_attributes: dict = field(default_factory=dict)  # boolean FACE attributes: name -> (T,) bool
+    corner_reflectance: np.ndarray | None = None  # (L, 3) albedo at each corner (textures), or None
 
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64).reshape(-1, 3)
@@ -67,6 +70,11 @@ class MeshObject:
         for key, v in self.face_attributes.items():
             if len(v) != t:
                 raise InputError(f"object '{self.name}': face attribute '{key}' has {len(v)} values for {t} triangles")
+        if self.corner_reflectance is not None:
+            self.corner_reflectance = np.asarray(self.corner_reflectance, dtype=np.float64)
+            if self.corner_reflectance.shape != (len(self.corner_vertex), 3):
+                raise InputError(f"object '{self.name}': corner reflectance of shape {self.corner_reflectance.shape} "
+                                 f"for {len(self.corner_vertex)} corners")
         if len(self.material_index) != t:
             raise InputError(f"object '{self.name}': {len(self.material_index)} material indices for {t} triangles")
         if self.surface_class not in SURFACE_CLASSES:
@@ -85,6 +93,22 @@ class MeshObject:
     def is_emissive(self) -> bool:
         """Has an emission colour (even at strength 0, so its strength can be a free variable)."""
         return bool(np.any(self.emission > 0))
+
+    def material_groups(self, triangles: np.ndarray) -> np.ndarray:
+        """(len(triangles),) int: equal for triangles of one material, which the light mesh may cluster
+        together: equal reflectance and emission, or, where a texture varies the reflectance per triangle
+        (``corner_reflectance`` given), the same material slot and emission."""
+        textured = self.corner_reflectance is not None
+        look = self.material_index[triangles, None] if textured else self.reflectance[triangles]
+        groups = np.unique(np.hstack([look, self.emission[triangles]]), axis=0, return_inverse=True)[1]
+        return np.asarray(groups).reshape(-1)
+
+    def corner_albedo(self, corners: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+        """Albedo (M, 3) where corners are read: ``corner_reflectance`` if given, else the reflectance of
+        their ``triangles``."""
+        if self.corner_reflectance is None:
+            return self.reflectance[triangles]
+        return self.corner_reflectance[corners]
 
     def triangle_points(self) -> np.ndarray:
         """(T, 3, 3) world positions of each triangle's corners."""

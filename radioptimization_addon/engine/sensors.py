@@ -168,7 +168,7 @@ def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
             light, corners, t = sensors[m.name]
             h = light.irradiance(solution)
             emitted = m.emission[t] * m.emission_strength
-            values[corners] = np.clip(m.reflectance[t], 0, 1) * h / np.pi + emitted
+            values[corners] = np.clip(m.corner_albedo(corners, t), 0, 1) * h / np.pi + emitted
         out[m.name] = values
     return out
 
@@ -183,6 +183,7 @@ def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
 CORNER_POINTS_PER_CHUNK = 1 << 15  # sensors evaluated per sources_at_points call (bounds memory)
 SHARED_NORMAL_COS = np.cos(np.radians(20.0))  # corners of a vertex within 20° of its mean normal share a sensor
 FACING_COS = np.cos(np.radians(45.0))  # elements that face within 45° of a point feed its indirect light
+BACK_PLANE_TOLERANCE = 0.05  # element sizes: how far off its plane a point may read an element's back side
 INDIRECT_NEIGHBOURS = 8  # elements interpolated per point (default quality)
 INDIRECT_WIDTH = 0.5  # Gaussian width of the interpolation, in element sizes (default quality)
 FINAL_NEIGHBOURS = 48  # "Final quality": wider smoothing of the indirect field (removes the mottle)
@@ -194,8 +195,9 @@ class IndirectField:
     """The solution's indirect irradiance F R (= irradiance − direct) as a field on the surfaces: at a
     point of object ``oid`` with normal n, the Gaussian-weighted (width ``width`` element sizes), area-
     weighted mean over the ``neighbours`` nearest elements of the same object that face within 45° of n
-    (their side towards n). ``final``: wider smoothing, which removes the Monte Carlo mottle of the form
-    factors at the cost of blurring indirect detail over about three elements."""
+    (their side towards n; a back side only within BACK_PLANE_TOLERANCE of its plane). ``final``: wider
+    smoothing, which removes the Monte Carlo mottle of the form factors at the cost of blurring indirect
+    detail over about three elements."""
 
     def __init__(self, model, solution, final: bool = False):
         el = model.elements
@@ -227,7 +229,12 @@ class IndirectField:
         e = idx[j]
         facing = np.einsum("mk,mjk->mj", normals, self.elements.normal[e])
         value = np.where((facing >= 0)[..., None], self.front[e], self.back[e])
-        ok = np.abs(facing) >= FACING_COS
+        # an element's back side counts only where the point lies on its plane (a flipped face of the
+        # same surface): the far face of a slab (a desk's underside seen from its top) faces the same way
+        # through its back, the dark inside of the box
+        offset = np.abs(np.einsum("mjk,mjk->mj", points[:, None, :] - self.elements.centroid[e],
+                                  self.elements.normal[e]))
+        ok = (np.abs(facing) >= FACING_COS) & ((facing >= 0) | (offset <= BACK_PLANE_TOLERANCE * size))
         w = self.elements.area[e] * np.exp(-0.5 * (d / (self.width * size)) ** 2) * ok
         # beyond the Gaussian's reach (a point far from its object's elements): the nearest facing element
         w = np.where(w.sum(axis=1, keepdims=True) > 0, w, ok * (d == d.min(1, keepdims=True)))
@@ -388,12 +395,15 @@ class CornerLight:
     seconds: float = 0.0
 
 
-def shade(model, oid: int, irradiance: np.ndarray, triangles: np.ndarray, state: LightingOverride | None = None):
+def shade(model, oid: int, irradiance: np.ndarray, triangles: np.ndarray, state: LightingOverride | None = None,
+          corners: np.ndarray | None = None):
     """Outgoing radiance B/π and lighting H/π (M, 3) of points on ``triangles`` of object ``oid`` that
-    receive ``irradiance`` H (M, 3): ρ·H/π of the triangle (scaled as ``state`` optimized it) plus its
-    emitted radiance at the state's emission strength."""
+    receive ``irradiance`` H (M, 3): ρ·H/π of the triangle (or, given ``corners``, of those mesh corners:
+    a texture's value there) scaled as ``state`` optimized it, plus its emitted radiance at the state's
+    emission strength."""
     m = model.scene.meshes[oid]
-    rho = np.clip(m.reflectance[triangles] * element_reflectance_ratio(model, oid, triangles, state), 0, 1)
+    albedo = m.reflectance[triangles] if corners is None else m.corner_albedo(corners, triangles)
+    rho = np.clip(albedo * element_reflectance_ratio(model, oid, triangles, state), 0, 1)
     strength = m.emission_strength
     if state is not None:
         k = next((k for k, src in enumerate(model.sources) if src.kind == "emissive" and src.name == m.name), None)
@@ -438,7 +448,7 @@ def corner_light(model, solution, state=None, final: bool | None = None, names=N
         m = model.scene.meshes[oid]
         rad, lit = np.zeros((len(m.corner_vertex), 3)), np.zeros((len(m.corner_vertex), 3))
         hp = h[first:first + len(p)] + field.at(oid, p, n)
-        rad[corners], lit[corners] = shade(model, oid, hp[sensor], t, state)
+        rad[corners], lit[corners] = shade(model, oid, hp[sensor], t, state, corners)
         radiance[m.name], lighting[m.name] = rad, lit
     for m in model.scene.meshes:
         if (names is None or m.name in names) and m.name not in radiance:
