@@ -11,7 +11,7 @@ from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.lights import polygon_factor
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene
-from radioptimization_addon.engine.sensors import corner_radiance, corner_sensors
+from radioptimization_addon.engine.sensors import corner_light, corner_radiance, corner_sensors, shared_sensors
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_form_factors import parallel_rectangles, perpendicular_rectangles  # noqa: E402  (the catalogue)
@@ -103,3 +103,56 @@ def test_a_floor_right_under_a_point_lamp_is_exact_and_the_same_for_every_seed(h
         got.append(model.object_stats(model.solve())["Floor"].irradiance_avg[0])
     assert got[0] == pytest.approx(expected, rel=1e-9)
     assert got[1] == got[0] and got[2] == got[0]
+
+
+def test_written_corner_colours_of_plates_sharing_an_edge_within_1_percent():
+    """The colours the add-on writes (corner_light: one sensor per vertex, direct light exact there) on
+    the same floor: every corner within 1% of ρ L/π · ∫ over the wall at its vertex's sensor (the issue
+    measured the Radiosity attribute 3.0% low here). At the wall's end the value depends on the
+    direction a point approaches the vertex from, so the reference is taken at the sensor itself."""
+    from test_sensors import rectangle_integral
+
+    rho, radiance, cuts = 0.5, 2.0, 4
+    g = np.linspace(0.0, 1.0, cuts + 1)
+    verts = np.array([[x, y, 0.0] for y in g for x in g])
+    polys = [[j * (cuts + 1) + i, j * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i]
+             for j in range(cuts) for i in range(cuts)]
+    floor = MeshObject.from_polygons("Floor", verts, polys, rho)
+    wall = shapes.quad("Wall", [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0]], reflectance=0.0, emission=radiance)
+    model = RadiosityModel(Scene(meshes=[floor, wall]), Settings(max_element_size=0.25))
+    got = corner_light(model, model.solve(), names=["Floor"]).radiance["Floor"][:, 0]
+    points, _, corners, sensor, _ = shared_sensors(floor)
+    expect = np.array([rho * radiance / np.pi * rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0])
+                       for p in points])  # per sensor (vertex)
+    assert np.min(points[:, 1]) < 1e-3  # the shared edge's corners are among them
+    assert np.max(np.abs(got[corners] / expect[sensor] - 1)) < 0.01
+
+
+def test_written_corner_colours_next_to_an_emissive_strip_within_2_percent():
+    """A grey wall with a vertex row 1 cm under an emitting strip that touches it (1 m × 5 cm, standing
+    out of the wall): the colours written at those corners within 2% of ρ/π · L ∫ over the strip
+    (the issue measured ~10% low at 1 cm)."""
+    from test_sensors import rectangle_integral
+
+    rho, radiance = 0.5, 3.0
+    xs = np.linspace(-1.0, 1.0, 9)
+    zs = np.array([0.0, 0.75, 1.2, 1.45, 1.49, 1.5, 2.0])  # a row at 1 cm under the strip's z = 1.5
+    verts = np.array([[x, 0.0, z] for z in zs for x in xs])
+    nx = len(xs)
+    polys = [[j * nx + i, j * nx + i + 1, (j + 1) * nx + i + 1, (j + 1) * nx + i]  # x × z: normal −y
+             for j in range(len(zs) - 1) for i in range(nx - 1)]
+    wall = MeshObject.from_polygons("Wall", verts, polys, rho)
+    strip = shapes.quad("Strip", [[-0.5, 0, 1.5], [0.5, 0, 1.5], [0.5, -0.05, 1.5], [-0.5, -0.05, 1.5]],
+                        reflectance=0.0, emission=radiance)
+    model = RadiosityModel(Scene(meshes=[wall, strip]), Settings(max_element_size=0.25))
+    got = corner_light(model, model.solve(), names=["Wall"]).radiance["Wall"][:, 0]
+    points, normals, corners, sensor, _ = shared_sensors(wall)
+    assert np.allclose(normals, [0, -1, 0])
+    near = np.abs(points[:, 2] - 1.49) < 1e-3  # sensors 1 cm under the strip, within its length
+    near &= np.abs(points[:, 0]) < 0.5 - 1e-3
+    assert near.sum() >= 3
+    expect = np.array([rho / np.pi * radiance * rectangle_integral(p, [0, -1, 0], [-0.5, 0, 1.5], [1.0, 0, 0],
+                                                                   [0, -0.05, 0]) for p in points[near]])
+    value_at_sensor = np.zeros(len(points))
+    value_at_sensor[sensor] = got[corners]
+    np.testing.assert_allclose(value_at_sensor[near], expect, rtol=0.02)
