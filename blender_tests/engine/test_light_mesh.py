@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine import light_units, shapes
 from radioptimization_addon.engine.meshing import build_elements, estimate_elements, split_long_triangles
 from radioptimization_addon.engine.photometry import luminance
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
@@ -127,3 +127,53 @@ def test_cutting_a_desk_into_many_faces_moves_no_object_figure_by_more_than_1_pe
             abs(f.luminance_avg_cd_m2 / c.luminance_avg_cd_m2 - 1),
         )
     assert max(moved.values()) < 0.01, moved
+
+
+def shadow_scene():
+    """A 4 m black floor under a far point lamp (30 m up: nearly uniform light) with a 1.14 m plate 1 m
+    above it: a hard-edged square shadow, the light flat elsewhere; and its closed form at points."""
+    lamp = np.array([0.23, 0.17, 30.0])
+    floor = shapes.quad("Floor", [[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], reflectance=0.0)
+    plate = shapes.quad("Plate", [[-0.57, -0.57, 1], [-0.57, 0.57, 1], [0.57, 0.57, 1], [0.57, -0.57, 1]],
+                        reflectance=0.0)
+
+    def exact(p):
+        d = lamp - p
+        hit = p + ((1.0 - p[:, 2]) / d[:, 2])[:, None] * d
+        shadow = (np.abs(hit[:, 0]) < 0.57) & (np.abs(hit[:, 1]) < 0.57)
+        return np.where(shadow, 0.0, light_units.point_intensity(57600.0) * d[:, 2] / np.linalg.norm(d, axis=1) ** 3)
+
+    return Scene(meshes=[floor, plate], point_lights=[PointLight("Lamp", lamp, 57600.0)]), exact
+
+
+def floor_error(model, exact) -> float:
+    """Mean |element irradiance − closed form| over a 400 × 400 grid of floor points, relative to the
+    mean: the light mesh's piecewise-constant field against the exact one."""
+    g = (np.arange(400) + 0.5) / 400 * 4 - 2
+    x, y = np.meshgrid(g, g)
+    p = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    piece, _ = model.caster.intersect(p - [0, 0, 0.1], np.tile([0, 0, 1.0], (len(p), 1)))  # from below
+    got = model.element_values(model.solve().irradiance)[model.elements.piece_element[piece], 0]
+    want = exact(p)
+    return float(np.mean(np.abs(got - want)) / np.mean(want))
+
+
+def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements():
+    """settings.refine_error: the light mesh is refined where neighbouring elements' irradiance jumps by
+    more than the bound (here across the shadow's edge, the only place). Measured: 0.25 m elements
+    2.3% off the closed form; refined (3 rounds, elements down to 3 cm along the edge) 0.3% with 4.7k
+    elements, where uniform 6 cm elements (12k) are 0.5% and uniform 3 cm (49k) 0.3%."""
+    scene, exact = shadow_scene()
+    settings = dict(max_element_size=0.25, rays_per_side=16, direct_samples=64)
+    coarse = RadiosityModel(scene, Settings(**settings))
+    refined = RadiosityModel(scene, Settings(**settings, refine_error=0.2))
+    uniform = RadiosityModel(scene, Settings(**{**settings, "max_element_size": 0.0625}))
+    assert coarse.refinement_rounds == 0 and refined.refinement_rounds == 3
+    e_coarse, e_refined, e_uniform = (floor_error(m, exact) for m in (coarse, refined, uniform))
+    assert e_refined < 0.25 * e_coarse, (e_refined, e_coarse)
+    assert e_refined < e_uniform, (e_refined, e_uniform)
+    assert refined.elements.count < 0.5 * uniform.elements.count, (refined.elements.count, uniform.elements.count)
+    # the flat, lit floor far from the edge keeps the coarse size
+    far = (np.abs(refined.elements.centroid[:, :2]) > 1.2).any(axis=1) & (refined.elements.object_id == 0)
+    assert np.median(refined.elements.area[far]) == pytest.approx(np.median(coarse.elements.area[
+        (np.abs(coarse.elements.centroid[:, :2]) > 1.2).any(axis=1) & (coarse.elements.object_id == 0)]))

@@ -71,7 +71,7 @@ def scene_key(scene, settings: Settings) -> str:
     """Hash of everything the model depends on except source strengths (light power, cos^n flux)."""
     h = hashlib.sha1()
     h.update(repr((settings.max_element_size, settings.rays_per_side, settings.direct_samples,
-                   settings.area_samples, settings.seed)).encode())
+                   settings.area_samples, settings.seed, settings.refine_error)).encode())
     for m in scene.meshes:
         h.update(m.name.encode())
         for arr in (m.vertices, m.corner_vertex, m.triangles, m.reflectance, m.emission):

@@ -187,8 +187,10 @@ def _empty_elements(names, dropped, triangles=0) -> Elements:
     )
 
 
-def _object_pieces(oid: int, m, max_element_size: float):
-    """One object's valid triangles as pieces with their cluster keys; None if it has none."""
+def _object_pieces(oid: int, m, max_element_size: float, refine=None):
+    """One object's valid triangles as pieces with their cluster keys; None if it has none. ``refine``:
+    (centres (K, 3), radii (K,), levels (K,)) of regions meshed finer (``refine.py``): a piece whose
+    centre lies in a region of level L is split again to s/2^L and clustered in cells of that size."""
     tri = m.triangle_points()
     if not len(tri):
         return None, 0, 0
@@ -201,21 +203,44 @@ def _object_pieces(oid: int, m, max_element_size: float):
         return None, dropped, 0
     material = m.material_groups(idx)
     ptri, pbary, local = split_long_triangles(tri[idx], max_element_size)
+    level = np.zeros(len(ptri), dtype=np.int64)
+    if refine is not None:
+        ptri, pbary, local, level = _refined_pieces(ptri, pbary, local, max_element_size, *refine)
     cross, norm = _triangle_geometry(ptri)
     keep = norm > 1e-14
-    ptri, pbary, local, cross, norm = ptri[keep], pbary[keep], local[keep], cross[keep], norm[keep]
+    ptri, pbary, local, cross, norm, level = ptri[keep], pbary[keep], local[keep], cross[keep], norm[keep], level[keep]
     normal = cross / norm[:, None]
     centre = ptri.mean(axis=1)
-    cell_size = CELL_FRACTION * max_element_size
+    cell_size = CELL_FRACTION * max_element_size / 2.0 ** level[:, None]
     cell = np.floor((centre - tri[idx].reshape(-1, 3).min(axis=0)) / cell_size).astype(np.int64)
-    key = np.column_stack([np.full(len(ptri), oid), material[local], normal_bins(normal), cell])
+    key = np.column_stack([np.full(len(ptri), oid), material[local], normal_bins(normal), cell, level])
     return dict(tri=ptri, bary=pbary, source=idx[local], area=0.5 * norm, normal=normal, key=key), dropped, len(idx)
 
 
-def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elements:
+def _refined_pieces(ptri, pbary, local, s: float, centres, radii, levels):
+    """Pieces in refinement regions split again to s/2^level (the finest region containing the piece's
+    centre); returns the pieces, their barycentric corners in the source triangle, source, level."""
+    from scipy.spatial import cKDTree
+
+    level = np.zeros(len(ptri), dtype=np.int64)
+    hits = cKDTree(ptri.mean(axis=1)).query_ball_point(centres, radii)  # per region, the pieces inside
+    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    if counts.sum():
+        np.maximum.at(level, np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]),
+                      np.repeat(np.asarray(levels, dtype=np.int64), counts))
+    out = [(ptri[level == 0], pbary[level == 0], local[level == 0], level[level == 0])]
+    for lv in np.unique(level[level > 0]):
+        sel = np.nonzero(level == lv)[0]
+        sub, sub_bary, parent = split_long_triangles(ptri[sel], s / 2.0**lv)
+        bary = np.einsum("pjb,pbk->pjk", sub_bary, pbary[sel[parent]])
+        out.append((sub, bary, local[sel[parent]], np.full(len(sub), lv)))
+    return tuple(np.concatenate([o[i] for o in out]) for i in range(4))
+
+
+def build_elements(scene: Scene, max_element_size: float, progress=None, refine=None) -> Elements:
     """The light mesh of a scene (the element limit is checked by the caller, before the expensive
     steps). ``progress(fraction)`` is called after each object (by triangles done; the clustering of
-    all pieces is the last 20%)."""
+    all pieces is the last 20%). ``refine``: {object index: regions} meshed finer (``_object_pieces``)."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
     names = [m.name for m in scene.meshes]
@@ -223,7 +248,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
     total = max(1, sum(len(m.triangles) for m in scene.meshes))
     done = 0
     for oid, m in enumerate(scene.meshes):
-        part, d, t = _object_pieces(oid, m, max_element_size)
+        part, d, t = _object_pieces(oid, m, max_element_size, None if refine is None else refine.get(oid))
         dropped += d
         triangles += t
         done += len(m.triangles)

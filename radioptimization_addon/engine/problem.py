@@ -122,6 +122,7 @@ SETTING_RANGES = {
     "max_iterations": Range(int, 1, 100_000),
     "threads": Range(int, 1, 256, none_allowed=True),
     "final_quality": Range(bool, 0, 1),  # corner colours and bakes without the Monte Carlo mottle
+    "refine_error": Range(float, 0.0, 1.0),  # light-mesh refinement bound (refine.py); 0: off
 }
 OPTIMIZER_RANGES = {
     "max_iterations": Range(int, 1, 100_000),

@@ -41,6 +41,7 @@ class Settings:
     max_iterations: int = 1000
     threads: int | None = None
     final_quality: bool = False  # colours at corners and bakes: smoothed indirect light, 4× area shadow rays
+    refine_error: float = 0.0  # light-mesh refinement (refine.py): largest relative jump between neighbours; 0: off
 
 
 # Peak memory of building and solving a model: peak RSS of a fresh process, fitted over
@@ -131,7 +132,9 @@ class ObjectStats:
 
 
 class RadiosityModel:
-    def __init__(self, scene: Scene, settings: Settings | None = None, progress=None):
+    def __init__(self, scene: Scene, settings: Settings | None = None, progress=None, refine: dict | None = None):
+        """``refine``: regions meshed finer (refine.py); with ``settings.refine_error`` > 0 and no
+        ``refine`` given, the model refines itself (rebuilt in place, ``refinement_rounds`` times)."""
         self.scene = scene
         self.settings = settings or Settings()
         self.seconds: dict[str, float] = {}  # wall-clock seconds per stage
@@ -147,7 +150,7 @@ class RadiosityModel:
         self._check_size(*estimate, sources, "about ")  # before anything is built
         self.elements: Elements = build_elements(scene, s.max_element_size,
                                                  progress=(lambda f: progress("meshing", 0.1 + 0.9 * f))
-                                                 if progress else None)
+                                                 if progress else None, refine=refine)
         self._check_size(self.elements.count, self.elements.piece_count, sources, "")  # before ray casting
         if self.elements.dropped_faces:
             self.warnings.append(
@@ -206,6 +209,32 @@ class RadiosityModel:
         self._adjacency = None
         self._visible = None  # element indices with a visible side, and those sides (element_values)
         self._visible_side = None
+        self.refinement_rounds = 0
+        if s.refine_error > 0 and refine is None and n:
+            self._refine(progress)
+
+    def _refine(self, progress) -> None:
+        """Rebuild this model on finer light meshes where neighbouring elements' irradiance jumps by more
+        than settings.refine_error of their object's mean (refine.py); the stages' seconds add up."""
+        from .refine import REFINE_ROUNDS, refinement_regions
+
+        regions: dict = {}
+        seconds, cpu = dict(self.seconds), dict(self.cpu_seconds)
+        for rounds in range(1, REFINE_ROUNDS + 1):
+            regions = refinement_regions(self, self.solve(), self.settings.refine_error, regions)
+            if regions is None:
+                break
+            try:
+                finer = RadiosityModel(self.scene, self.settings, progress, refine=regions)
+            except LimitError as exc:  # the finer mesh would not fit: keep this one
+                self.warnings.append(f"light-mesh refinement stopped after {rounds - 1} rounds: {exc}")
+                break
+            for mine, theirs in ((seconds, finer.seconds), (cpu, finer.cpu_seconds)):
+                for stage, value in theirs.items():
+                    mine[stage] = mine.get(stage, 0.0) + value
+            self.__dict__.update(finer.__dict__)
+            self.refinement_rounds = rounds
+        self.seconds, self.cpu_seconds = seconds, cpu
 
     @staticmethod
     def _clock() -> tuple[float, float]:
