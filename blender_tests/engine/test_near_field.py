@@ -61,19 +61,25 @@ def test_area_light_over_a_floor_closed_form_average():
     assert got == pytest.approx(100.0 * parallel_rectangles(1, 1, 0.5), rel=0.01)
 
 
-def test_radiosity_at_the_corners_of_plates_sharing_an_edge_within_1_percent():
-    """The floor's corner values by point sensors (the Radiosity attribute's quantity, B/π = ρ E/π) on a
-    4 × 4 grid of quads against adaptive quadrature at the same points, the shared edge included."""
-    from test_sensors import rectangle_integral
-
-    rho, radiance, cuts = 0.5, 2.0, 4
+def grid_floor_under_emitting_wall(rho, radiance, cuts=4):
+    """A unit floor of cuts × cuts quads (reflectance rho) and a unit wall of radiance L standing on its
+    edge y = 0: (the floor, the model)."""
     g = np.linspace(0.0, 1.0, cuts + 1)
     verts = np.array([[x, y, 0.0] for y in g for x in g])
     polys = [[j * (cuts + 1) + i, j * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i]
              for j in range(cuts) for i in range(cuts)]
     floor = MeshObject.from_polygons("Floor", verts, polys, rho)
     wall = shapes.quad("Wall", [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0]], reflectance=0.0, emission=radiance)
-    model = RadiosityModel(Scene(meshes=[floor, wall]), Settings(max_element_size=0.25))
+    return floor, RadiosityModel(Scene(meshes=[floor, wall]), Settings(max_element_size=0.25))
+
+
+def test_radiosity_at_the_corners_of_plates_sharing_an_edge_within_1_percent():
+    """The floor's corner values by point sensors (the Radiosity attribute's quantity, B/π = ρ E/π) on a
+    4 × 4 grid of quads against adaptive quadrature at the same points, the shared edge included."""
+    from test_sensors import rectangle_integral
+
+    rho, radiance = 0.5, 2.0
+    floor, model = grid_floor_under_emitting_wall(rho, radiance)
     sensors = corner_sensors(model, ["Floor"])
     got = corner_radiance(model, model.solve(), sensors)["Floor"][:, 0]
     points = sensors["Floor"][0].points
@@ -112,14 +118,8 @@ def test_written_corner_colours_of_plates_sharing_an_edge_within_1_percent():
     direction a point approaches the vertex from, so the reference is taken at the sensor itself."""
     from test_sensors import rectangle_integral
 
-    rho, radiance, cuts = 0.5, 2.0, 4
-    g = np.linspace(0.0, 1.0, cuts + 1)
-    verts = np.array([[x, y, 0.0] for y in g for x in g])
-    polys = [[j * (cuts + 1) + i, j * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i + 1, (j + 1) * (cuts + 1) + i]
-             for j in range(cuts) for i in range(cuts)]
-    floor = MeshObject.from_polygons("Floor", verts, polys, rho)
-    wall = shapes.quad("Wall", [[0, 0, 0], [0, 0, 1], [1, 0, 1], [1, 0, 0]], reflectance=0.0, emission=radiance)
-    model = RadiosityModel(Scene(meshes=[floor, wall]), Settings(max_element_size=0.25))
+    rho, radiance = 0.5, 2.0
+    floor, model = grid_floor_under_emitting_wall(rho, radiance)
     got = corner_light(model, model.solve(), names=["Floor"]).radiance["Floor"][:, 0]
     points, _, corners, sensor, _ = shared_sensors(floor)
     expect = np.array([rho * radiance / np.pi * rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0])
