@@ -76,6 +76,8 @@ def scene_key(scene, settings: Settings) -> str:
         h.update(m.name.encode())
         for arr in (m.vertices, m.corner_vertex, m.triangles, m.reflectance, m.emission):
             h.update(np.ascontiguousarray(arr).tobytes())
+        if m.corner_reflectance is not None:  # a texture's values at the corners (the colours written)
+            h.update(np.ascontiguousarray(m.corner_reflectance).tobytes())
         h.update(m.surface_class.encode())
     for lamp in scene.lights:
         for k, v in sorted(vars(lamp).items()):
