@@ -17,7 +17,7 @@ from mathutils import Euler, Vector  # noqa: E402
 from radioptimization_addon.blender.extract import extract_scene  # noqa: E402
 from radioptimization_addon.engine import light_units as lu  # noqa: E402
 from radioptimization_addon.engine.errors import InputError  # noqa: E402
-from radioptimization_addon.engine.textures import srgb_to_linear  # noqa: E402
+from radioptimization_addon.engine.photometry import srgb_decode  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 
@@ -274,7 +274,7 @@ def decoded_blend_mean(stored, n=400):
     blend = sum(wgt * stored[np.ix_((y0 + dy) % h, (x0 + dx) % w)]
                 for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy),
                                     (1, 1, fx * fy)))
-    return srgb_to_linear(blend).reshape(-1, 3).mean(0)
+    return srgb_decode(blend).reshape(-1, 3).mean(0)
 
 
 def test_image_texture_through_uvs_matches_cycles_vertex_bake():
@@ -312,7 +312,7 @@ def test_image_texture_through_uvs_matches_cycles_vertex_bake():
     blend = sum(wgt * stored[(y0 + dy) % 4, (x0 + dx) % 4]
                 for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy),
                                     (1, 1, fx * fy)))
-    np.testing.assert_allclose(m.reflectance, srgb_to_linear(blend).mean(axis=1), rtol=0.01)
+    np.testing.assert_allclose(m.reflectance, srgb_decode(blend).mean(axis=1), rtol=0.01)
     assert np.ptp(m.reflectance[:, 0]) > 0.1  # the triangles do differ
     from radioptimization_addon.engine.meshing import build_elements
 

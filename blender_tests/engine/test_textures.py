@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from radioptimization_addon.engine.meshing import build_elements
+from radioptimization_addon.engine.photometry import srgb_decode
 from radioptimization_addon.engine.scene import MeshObject, Scene
-from radioptimization_addon.engine.textures import Albedo, ImageTexture, srgb_to_linear
+from radioptimization_addon.engine.textures import Albedo, ImageTexture
 
 
 @pytest.fixture
@@ -44,7 +45,7 @@ def test_sample_blends_stored_texels_then_decodes(stored, rng, extension):
     if extension == "CLIP":
         uv = uv.clip(0.0, 1.0)  # outside [0, 1]² a clipped image is black (checked below)
     got = ImageTexture(stored, srgb=True, extension=extension).sample(uv)
-    np.testing.assert_allclose(got, srgb_to_linear(brute_blend(stored, uv, WRAPS[extension])), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(got, srgb_decode(brute_blend(stored, uv, WRAPS[extension])), rtol=1e-5, atol=1e-7)
     linear = ImageTexture(stored, srgb=False, extension=extension).sample(uv)
     np.testing.assert_allclose(linear, brute_blend(stored, uv, WRAPS[extension]), rtol=1e-5, atol=1e-7)
     if extension == "CLIP":
@@ -54,9 +55,9 @@ def test_sample_blends_stored_texels_then_decodes(stored, rng, extension):
 def test_texel_centres_and_corners(stored):
     tex = ImageTexture(stored, srgb=True)
     centre = np.array([[(2 + 0.5) / 5, (1 + 0.5) / 3]])
-    np.testing.assert_allclose(tex.sample(centre)[0], srgb_to_linear(stored[1, 2]), rtol=1e-6)
+    np.testing.assert_allclose(tex.sample(centre)[0], srgb_decode(stored[1, 2]), rtol=1e-6)
     corner = np.array([[2 / 5, 1 / 3]])  # four texels meet: their stored mean, decoded
-    np.testing.assert_allclose(tex.sample(corner)[0], srgb_to_linear(stored[0:2, 1:3].mean(axis=(0, 1))), rtol=1e-5)
+    np.testing.assert_allclose(tex.sample(corner)[0], srgb_decode(stored[0:2, 1:3].mean(axis=(0, 1))), rtol=1e-5)
 
 
 def test_image_and_triangle_means_against_fine_grids(stored):
@@ -111,3 +112,19 @@ def test_textured_mesh_clusters_as_one_material():
     np.testing.assert_allclose(total / els.area.sum(), refl.mean(axis=0), rtol=1e-9)  # equal triangle areas
     untextured = MeshObject("Floor", plain.vertices, plain.corner_vertex, plain.triangles, refl)
     assert build_elements(Scene(meshes=[untextured]), 0.5).count > 200
+
+
+def test_srgb_transfer_functions_are_colour_sciences():
+    """photometry's sRGB decoding and encoding are IEC 61966-2-1's, as colour-science computes them, over
+    both branches of each and the clip of the encoding."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import colour
+    from radioptimization_addon.engine.photometry import srgb_encode
+
+    v = np.linspace(0.0, 1.0, 2001)
+    np.testing.assert_allclose(srgb_decode(v), colour.models.eotf_sRGB(v), rtol=2e-6, atol=1e-8)
+    np.testing.assert_allclose(srgb_encode(v), colour.models.eotf_inverse_sRGB(v), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(srgb_encode(np.array([-0.5, 2.0])), [0.0, 1.0], rtol=0, atol=1e-12)

@@ -17,7 +17,7 @@ import numpy as np
 from mathutils import Vector
 
 from ..engine.meshing import piece_corner_interpolation
-from ..engine.photometry import illuminance_lx, luminance
+from ..engine.photometry import illuminance_lx, luminance, srgb_encode
 
 PICTURE_OBJECT = "Radiopt Picture"
 RESOLUTION = (960, 600)
@@ -250,8 +250,7 @@ def add_lux_legend(path: Path, lo: float, hi: float) -> None:
     top, bottom = pad + 24, h - pad
     t = np.linspace(1, 0, bottom - top)
     rgb = false_colour(t)
-    srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
-    for k, c in enumerate((np.clip(srgb, 0, 1) * 255).astype(int)):
+    for k, c in enumerate((srgb_encode(rgb) * 255).astype(int)):
         draw.line([(w + pad, top + k), (w + pad + 22, top + k)], fill=tuple(int(v) for v in c))
     draw.text((w + pad, pad), "lux", fill=(0, 0, 0), font=_font(16))
     decades = np.arange(math.log10(lo), math.log10(hi) + 1e-9)
@@ -445,8 +444,7 @@ def work_plane_picture(row: dict, path: Path, title: str | None = None) -> Path:
     draw = ImageDraw.Draw(img)
     top = lux.max() if lux.max() > 0 else 1.0
     rgb = false_colour(lux / top)
-    srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(np.clip(rgb, 0, None), 1 / 2.4) - 0.055)
-    srgb = (np.clip(srgb, 0, 1) * 255).astype(int)
+    srgb = (srgb_encode(rgb) * 255).astype(int)
     font = _font(max(9, min(14, cell // 3)))
 
     def px(gx: float, gy: float) -> tuple[float, float]:
@@ -471,8 +469,8 @@ def work_plane_picture(row: dict, path: Path, title: str | None = None) -> Path:
     bar_x = margin * 2 + nx * cell
     for k in range(ny * cell):
         c = false_colour(np.array([1 - k / max(ny * cell - 1, 1)]))[0]
-        c = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-        draw.line([(bar_x, head + k), (bar_x + 18, head + k)], fill=tuple(int(v) for v in np.clip(c, 0, 1) * 255))
+        c = srgb_encode(c)
+        draw.line([(bar_x, head + k), (bar_x + 18, head + k)], fill=tuple(int(v) for v in c * 255))
     draw.text((bar_x + 22, head), f"{top:.0f} lx", fill=(0, 0, 0), font=_font(12))
     draw.text((bar_x + 22, head + ny * cell - 14), "0 lx", fill=(0, 0, 0), font=_font(12))
     u0 = row.get("uniformity")

@@ -18,6 +18,21 @@ LUMINOUS_EFFICACY = 683.0  # lm/W
 Y_WEIGHTS = np.asarray(colour.RGB_COLOURSPACES["ITU-R BT.709"].matrix_RGB_to_XYZ[1], dtype=np.float64)
 
 
+def srgb_decode(values) -> np.ndarray:
+    """The sRGB transfer function, decoding (IEC 61966-2-1; colour-science's ``eotf_sRGB``, which the
+    tests compare it with): what Cycles applies to an 8-bit sRGB texture's blended texels. Written here in
+    numpy because colour-science's is ~20× slower on the million-value arrays a texture's mean blends."""
+    v = np.asarray(values, dtype=np.float32)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """The sRGB transfer function, encoding (colour-science's ``eotf_inverse_sRGB``), of linear values
+    clipped to [0, 1]: display values for pictures."""
+    v = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1 / 2.4) - 0.055)
+
+
 def luminance(rgb) -> np.ndarray:
     """Y of linear Rec.709 RGB, over the last axis."""
     return np.asarray(rgb, dtype=np.float64) @ Y_WEIGHTS

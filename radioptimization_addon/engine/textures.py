@@ -23,16 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .photometry import srgb_decode
+
 SPLIT_PER_TEXEL = 4  # a triangle's split per texel of its longest edge (a two-tone checker: within 1%)
 MAX_SPLIT = 32  # a triangle is sampled at most at MAX_SPLIT² points
 MEAN_TEXELS = 1 << 20  # the image mean blends at most this many texel cells (strided beyond)
 _GAUSS = (0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0))  # 2-point Gauss rule on [0, 1]
-
-
-def srgb_to_linear(values: np.ndarray) -> np.ndarray:
-    """The sRGB transfer function, decoding: what Cycles does to an 8-bit sRGB texture."""
-    v = np.asarray(values, dtype=np.float32)
-    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
 
 
 @dataclass(eq=False)
@@ -53,7 +49,7 @@ class ImageTexture:
             raise ValueError(f"an image texture needs (H, W, 3) pixels, not {self.pixels.shape}")
 
     def _decode(self, stored: np.ndarray) -> np.ndarray:
-        return srgb_to_linear(stored).astype(np.float64) if self.srgb else stored.astype(np.float64)
+        return srgb_decode(stored).astype(np.float64) if self.srgb else stored.astype(np.float64)
 
     def _texel(self, i: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Texel indices wrapped by the extension, and whether each lies inside (CLIP)."""
