@@ -7,7 +7,8 @@ values are read. Two steps, both sized by ``max_element_size`` s over the surfac
    length into strips, the others bisected at the midpoint of their longest edge, never into k²
    slivers. The results, and every triangle that was small already, are the *pieces*: the true
    surface, triangle for triangle.
-2. Pieces are clustered into elements by object, material (reflectance and emission), normal
+2. Pieces are clustered into elements by object, material (reflectance and emission; one textured
+   material is one, its elements get the area mean of their triangles' reflectance), normal
    direction (24 bins of a cube map, about ±30°) and position (cells of side ``CELL_FRACTION``·s,
    anchored at the object's bounding box), by the centre of each piece. A 31k-face Suzanne becomes a
    few hundred elements; a single large quad becomes its split triangles.
@@ -218,19 +219,10 @@ def _empty_elements(names, dropped, triangles=0) -> Elements:
     )
 
 
-def _material_ids(values: np.ndarray) -> np.ndarray:
-    """Dense ids (T,) of the distinct rows of per-triangle material values (T, C) (reflectance and
-    emission), numbered as ``np.unique(values, axis=0)`` numbers them: 0 everywhere for the usual
-    one-material object, else each column's ranks packed (packed_rows)."""
-    if not len(values) or np.all(values == values[0]):
-        return np.zeros(len(values), dtype=np.int64)
-    ranks = np.column_stack([np.unique(values[:, c], return_inverse=True)[1].reshape(-1)
-                             for c in range(values.shape[1])])
-    return np.unique(packed_rows(ranks), return_inverse=True)[1].reshape(-1)
-
-
-def _object_pieces(oid: int, m, max_element_size: float):
-    """One object's valid triangles as pieces with their cluster keys; None if it has none."""
+def _object_pieces(oid: int, m, max_element_size: float, refine=None):
+    """One object's valid triangles as pieces with their cluster keys; None if it has none. ``refine``:
+    (centres (K, 3), radii (K,), levels (K,)) of regions meshed finer (``refine.py``): a piece whose
+    centre lies in a region of level L is split again to s/2^L and clustered in cells of that size."""
     tri = m.triangle_points()
     if not len(tri):
         return None, 0, 0
@@ -241,23 +233,47 @@ def _object_pieces(oid: int, m, max_element_size: float):
     idx = np.nonzero(good)[0]
     if not len(idx):
         return None, dropped, 0
-    material = _material_ids(np.hstack([m.reflectance[idx], m.emission[idx]]))
+    material = m.material_groups(idx)
     ptri, pbary, local = split_long_triangles(tri[idx], max_element_size)
+    level = np.zeros(len(ptri), dtype=np.int64)
+    if refine is not None:
+        ptri, pbary, local, level = _refined_pieces(ptri, pbary, local, max_element_size, *refine)
     cross, norm = _triangle_geometry(ptri)
     keep = norm > 1e-14
-    ptri, pbary, local, cross, norm = ptri[keep], pbary[keep], local[keep], cross[keep], norm[keep]
+    ptri, pbary, local, cross, norm, level = ptri[keep], pbary[keep], local[keep], cross[keep], norm[keep], level[keep]
     normal = cross / norm[:, None]
     centre = ptri.mean(axis=1)
-    cell_size = CELL_FRACTION * max_element_size
+    cell_size = CELL_FRACTION * max_element_size / 2.0 ** level[:, None]
     cell = np.floor((centre - tri[idx].reshape(-1, 3).min(axis=0)) / cell_size).astype(np.int64)
-    key = np.column_stack([np.full(len(ptri), oid), material[local], normal_bins(normal), cell])
+    key = np.column_stack([np.full(len(ptri), oid), material[local], normal_bins(normal), cell, level])
     return dict(tri=ptri, bary=pbary, source=idx[local], area=0.5 * norm, normal=normal, key=key), dropped, len(idx)
 
 
-def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elements:
+def _refined_pieces(ptri, pbary, local, s: float, centres, radii, levels):
+    """Pieces in refinement regions split again to s/2^level (the finest region containing the piece's
+    centre); returns the pieces, their barycentric corners in the source triangle, source, level."""
+    from scipy.spatial import cKDTree
+
+    level = np.zeros(len(ptri), dtype=np.int64)
+    hits = cKDTree(ptri.mean(axis=1)).query_ball_point(centres, radii)  # per region, the pieces inside
+    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    if counts.sum():
+        np.maximum.at(level, np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]),
+                      np.repeat(np.asarray(levels, dtype=np.int64), counts))
+    out = [(ptri[level == 0], pbary[level == 0], local[level == 0], level[level == 0])]
+    for lv in np.unique(level[level > 0]):
+        sel = np.nonzero(level == lv)[0]
+        sub, sub_bary, parent = split_long_triangles(ptri[sel], s / 2.0**lv)
+        bary = np.einsum("pjb,pbk->pjk", sub_bary, pbary[sel[parent]])
+        out.append((sub, bary, local[sel[parent]], np.full(len(sub), lv)))
+    return tuple(np.concatenate([o[i] for o in out]) for i in range(4))
+
+
+def build_elements(scene: Scene, max_element_size: float, progress=None, refine=None) -> Elements:
     """The light mesh of a scene (the element limit is checked by the caller, before the expensive
     steps). ``progress(fraction)`` is called after each object (by triangles done, pieces clustered per
-    object) and while the objects' pieces are joined and gathered per element (the last 10%)."""
+    object) and while the objects' pieces are joined and gathered per element (the last 10%). ``refine``:
+    {object index: regions} meshed finer (``_object_pieces``)."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
     names = [m.name for m in scene.meshes]
@@ -265,7 +281,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
     total = max(1, sum(len(m.triangles) for m in scene.meshes))
     done = n = 0
     for oid, m in enumerate(scene.meshes):
-        part, d, t = _object_pieces(oid, m, max_element_size)
+        part, d, t = _object_pieces(oid, m, max_element_size, None if refine is None else refine.get(oid))
         dropped += d
         triangles += t
         done += len(m.triangles)
@@ -302,7 +318,7 @@ def build_elements(scene: Scene, max_element_size: float, progress=None) -> Elem
     centre = piece_tri.mean(axis=1) * piece_area[:, None]
     centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
     source = cat["source"]
-    reflectance = _per_element(scene, object_id, source[first], "reflectance")
+    reflectance = _piece_area_mean(scene, object_id[piece_element], source, piece_area, piece_element, area)
     emission = _per_element(scene, object_id, source[first], "emission")
     surface_class = np.where(np.abs(normal[:, 2]) >= HORIZONTAL_COS, CLASS_HORIZONTAL, CLASS_WALL)
     override = np.array([m.surface_class for m in scene.meshes], dtype=object)[object_id]
@@ -329,6 +345,19 @@ def _per_element(scene: Scene, object_id: np.ndarray, source: np.ndarray, field:
         sel = object_id == oid
         out[sel] = getattr(scene.meshes[oid], field)[source[sel]]
     return out
+
+
+def _piece_area_mean(scene: Scene, piece_object: np.ndarray, source: np.ndarray, piece_area: np.ndarray,
+                     piece_element: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Per element (N, 3): the area-weighted mean reflectance of its pieces' source triangles (a textured
+    material's triangles differ; elsewhere it is the uniform value of the element's material)."""
+    value = np.zeros((len(source), 3))
+    for oid in np.unique(piece_object):
+        sel = piece_object == oid
+        value[sel] = scene.meshes[oid].reflectance[source[sel]]
+    weighted = value * piece_area[:, None]
+    total = np.stack([np.bincount(piece_element, weighted[:, c], minlength=len(area)) for c in range(3)], 1)
+    return total / area[:, None]
 
 
 def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) -> tuple[int, int]:
@@ -358,7 +387,7 @@ def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) ->
         small = ~large
         pieces += bisected + int(small.sum())
         if small.any():
-            material = _material_ids(np.hstack([m.reflectance[good][small], m.emission[good][small]]))
+            material = m.material_groups(np.nonzero(good)[0][small])
             centre = tri[small].mean(axis=1)
             cell = np.floor((centre - tri.reshape(-1, 3).min(axis=0)) / (CELL_FRACTION * s)).astype(np.int64)
             key = np.column_stack([np.asarray(material).reshape(-1), normal_bins(cross[small] / norm[small, None]),

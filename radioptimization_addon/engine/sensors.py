@@ -21,8 +21,9 @@ does the whole chain for strengths and reflectances). These are the operators th
 
 from __future__ import annotations
 
+import itertools
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,7 +180,7 @@ def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
             light, corners, t = sensors[m.name]
             h = light.irradiance(solution)
             emitted = m.emission[t] * m.emission_strength
-            values[corners] = np.clip(m.reflectance[t], 0, 1) * h / np.pi + emitted
+            values[corners] = np.clip(m.corner_albedo(corners, t), 0, 1) * h / np.pi + emitted
         out[m.name] = values
     return out
 
@@ -194,6 +195,7 @@ def corner_radiance(model, solution, sensors=None) -> dict[str, np.ndarray]:
 CORNER_POINTS_PER_CHUNK = 1 << 13  # sensors per chunk of direct light: memory, and a progress report per chunk
 SHARED_NORMAL_COS = np.cos(np.radians(20.0))  # corners of a vertex within 20° of its mean normal share a sensor
 FACING_COS = np.cos(np.radians(45.0))  # elements that face within 45° of a point feed its indirect light
+BACK_PLANE_TOLERANCE = 0.05  # element sizes: how far off its plane a point may read an element's back side
 INDIRECT_NEIGHBOURS = 8  # elements interpolated per point (default quality)
 INDIRECT_WIDTH = 0.5  # Gaussian width of the interpolation, in element sizes (default quality)
 FINAL_NEIGHBOURS = 48  # "Final quality": wider smoothing of the indirect field (removes the mottle)
@@ -205,8 +207,9 @@ class IndirectField:
     """The solution's indirect irradiance F R (= irradiance − direct) as a field on the surfaces: at a
     point of object ``oid`` with normal n, the Gaussian-weighted (width ``width`` element sizes), area-
     weighted mean over the ``neighbours`` nearest elements of the same object that face within 45° of n
-    (their side towards n). ``final``: wider smoothing, which removes the Monte Carlo mottle of the form
-    factors at the cost of blurring indirect detail over about three elements."""
+    (their side towards n; a back side only within BACK_PLANE_TOLERANCE of its plane). ``final``: wider
+    smoothing, which removes the Monte Carlo mottle of the form factors at the cost of blurring indirect
+    detail over about three elements."""
 
     def __init__(self, model, solution, final: bool = False):
         el = model.elements
@@ -238,7 +241,12 @@ class IndirectField:
         e = idx[j]
         facing = np.einsum("mk,mjk->mj", normals, self.elements.normal[e])
         value = np.where((facing >= 0)[..., None], self.front[e], self.back[e])
-        ok = np.abs(facing) >= FACING_COS
+        # an element's back side counts only where the point lies on its plane (a flipped face of the
+        # same surface): the far face of a slab (a desk's underside seen from its top) faces the same way
+        # through its back, the dark inside of the box
+        offset = np.abs(np.einsum("mjk,mjk->mj", points[:, None, :] - self.elements.centroid[e],
+                                  self.elements.normal[e]))
+        ok = (np.abs(facing) >= FACING_COS) & ((facing >= 0) | (offset <= BACK_PLANE_TOLERANCE * size))
         w = self.elements.area[e] * np.exp(-0.5 * (d / (self.width * size)) ** 2) * ok
         # beyond the Gaussian's reach (a point far from its object's elements): the nearest facing element
         w = np.where(w.sum(axis=1, keepdims=True) > 0, w, ok * (d == d.min(1, keepdims=True)))
@@ -270,10 +278,10 @@ class LightingOverride:
 def direct_at_points(model, points: np.ndarray, normals: np.ndarray, state: LightingOverride | None = None,
                      visibility_samples: int | None = None, seed: int | None = None, progress=None) -> np.ndarray:
     """Direct irradiance (M, 3) W/m² at points with unit normals, exact per point, in chunks of
-    CORNER_POINTS_PER_CHUNK run in a thread pool (each chunk's rays on its own thread; ``progress(fraction)``
-    after each chunk, by points); at the model's own source strengths or ``state``'s. Point and spot
-    lights: one shadow ray (sources_at_points). Area lights and emissive meshes of at most
-    PROBE_MAX_TRIANGLES triangles (their own triangles, or the light mesh's pieces): closed form along
+    CORNER_POINTS_PER_CHUNK run in a thread pool (each chunk's rays on its own thread, one chunk per thread
+    in flight; ``progress(fraction)`` after each chunk, by points); at the model's own source strengths
+    or ``state``'s. Point and spot lights: one shadow ray (sources_at_points). Area lights and emissive
+    meshes of at most PROBE_MAX_TRIANGLES triangles (their own triangles, or the light mesh's pieces): closed form along
     the normal times the visible fraction (``_closed_form_units``). Larger emissive meshes: closed form
     for their near triangles, paired shadow-ray samples for the far ones (lights.emitter_irradiance)."""
     s = model.settings
@@ -298,17 +306,23 @@ def direct_at_points(model, points: np.ndarray, normals: np.ndarray, state: Ligh
             out[a:b] += strengths[k] * unit
         return b - a
 
-    starts = range(0, len(points), CORNER_POINTS_PER_CHUNK)
-    with ThreadPoolExecutor(model.caster.threads) as pool:
-        futures = [pool.submit(chunk, a) for a in starts]
+    # a chunk per thread in flight, the next one submitted only after a report: the work between two
+    # reports stays at most one chunk per thread, however late the calling thread is scheduled
+    starts = iter(range(0, len(points), CORNER_POINTS_PER_CHUNK))
+    threads = model.caster.threads
+    with ThreadPoolExecutor(threads) as pool:
+        pending = {pool.submit(chunk, a) for a in itertools.islice(starts, threads)}
         try:
             done = 0
-            for future in as_completed(futures):
-                done += future.result()
-                if progress is not None:
-                    progress(done / len(points))
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    done += future.result()
+                    if progress is not None:
+                        progress(done / len(points))
+                    pending |= {pool.submit(chunk, a) for a in itertools.islice(starts, 1)}
         except BaseException:  # cancelled (progress raised) or failed: drop the chunks not started
-            for future in futures:
+            for future in pending:
                 future.cancel()
             raise
     return out
@@ -484,12 +498,15 @@ class CornerLight:
     seconds: float = 0.0
 
 
-def shade(model, oid: int, irradiance: np.ndarray, triangles: np.ndarray, state: LightingOverride | None = None):
+def shade(model, oid: int, irradiance: np.ndarray, triangles: np.ndarray, state: LightingOverride | None = None,
+          corners: np.ndarray | None = None):
     """Outgoing radiance B/π and lighting H/π (M, 3) of points on ``triangles`` of object ``oid`` that
-    receive ``irradiance`` H (M, 3): ρ·H/π of the triangle (scaled as ``state`` optimized it) plus its
-    emitted radiance at the state's emission strength."""
+    receive ``irradiance`` H (M, 3): ρ·H/π of the triangle (or, given ``corners``, of those mesh corners:
+    a texture's value there) scaled as ``state`` optimized it, plus its emitted radiance at the state's
+    emission strength."""
     m = model.scene.meshes[oid]
-    rho = np.clip(m.reflectance[triangles] * element_reflectance_ratio(model, oid, triangles, state), 0, 1)
+    albedo = m.reflectance[triangles] if corners is None else m.corner_albedo(corners, triangles)
+    rho = np.clip(albedo * element_reflectance_ratio(model, oid, triangles, state), 0, 1)
     strength = m.emission_strength
     if state is not None:
         k = next((k for k, src in enumerate(model.sources) if src.kind == "emissive" and src.name == m.name), None)
@@ -548,7 +565,7 @@ def corner_light(model, solution, state=None, final: bool | None = None, names=N
         m = model.scene.meshes[oid]
         rad, lit = np.zeros((len(m.corner_vertex), 3)), np.zeros((len(m.corner_vertex), 3))
         hp = h[first:first + len(p)] + field.at(oid, p, n)
-        rad[corners], lit[corners] = shade(model, oid, hp[sensor], t, state)
+        rad[corners], lit[corners] = shade(model, oid, hp[sensor], t, state, corners)
         radiance[m.name], lighting[m.name] = rad, lit
         report(place + direct + (1 - place - direct) * (first + len(p)) / max(start, 1))
     for m in model.scene.meshes:
