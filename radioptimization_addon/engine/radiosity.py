@@ -164,7 +164,9 @@ class RadiosityModel:
         t0 = self._clock()
         if progress:
             progress("ray_setup", 0.0)
-        self.caster = RayCaster(self.elements.piece_tri, threads=s.threads) if n else None
+        self.caster = (RayCaster(self.elements.piece_tri, threads=s.threads,
+                                 progress=(lambda f: progress("ray_setup", f)) if progress else None)
+                       if n else None)
         eps = ray_offset(self.elements)
         if progress:
             progress("ray_setup", 1.0)
