@@ -317,6 +317,8 @@ def build_elements(scene: Scene, max_element_size: float, progress=None, refine=
     normal /= np.linalg.norm(normal, axis=1)[:, None]
     centre = piece_tri.mean(axis=1) * piece_area[:, None]
     centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
+    if progress is not None:
+        progress(0.97)
     source = cat["source"]
     reflectance = _piece_area_mean(scene, object_id[piece_element], source, piece_area, piece_element, area)
     emission = _per_element(scene, object_id, source[first], "emission")
@@ -352,9 +354,9 @@ def _piece_area_mean(scene: Scene, piece_object: np.ndarray, source: np.ndarray,
     """Per element (N, 3): the area-weighted mean reflectance of its pieces' source triangles (a textured
     material's triangles differ; elsewhere it is the uniform value of the element's material)."""
     value = np.zeros((len(source), 3))
-    for oid in np.unique(piece_object):
-        sel = piece_object == oid
-        value[sel] = scene.meshes[oid].reflectance[source[sel]]
+    bounds = np.flatnonzero(np.diff(piece_object)) + 1  # the pieces come sorted by object
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(source)], strict=True):
+        value[lo:hi] = scene.meshes[piece_object[lo]].reflectance[source[lo:hi]]
     weighted = value * piece_area[:, None]
     total = np.stack([np.bincount(piece_element, weighted[:, c], minlength=len(area)) for c in range(3)], 1)
     return total / area[:, None]
