@@ -140,14 +140,18 @@ def conference_room():
         "settings": {"max_element_size": 0.3, "seed": 0},
         "free": free,
         "goals": [{"term": "power", "sense": "min", "weight": 1.0}, {"term": "clear", "sense": "max", "weight": 1.0}],
-        # A small amount of light on the table (colour plate 3), and, as the paper found it needed (§5), a cap
-        # that keeps the optimizer from buying brightness with hot spots: here on the walls, and a luminance
-        # ratio (max / avg) on the table and floor, against a narrow spot's hot spot on them.
+        # A small amount of light on the table (colour plate 3), and, as the paper found it needed (§5), caps
+        # that keep the optimizer from buying brightness with hot spots: on the walls; a luminance ratio
+        # (max / avg) on the table and floor, against a narrow spot's hot spot on them; and the paper's own
+        # ceiling limit: the lamps hang 0.2 m below it, so a spot turned up (or one lamp driven far past the
+        # scene's 4 W) makes a ceiling hot spot of 10⁵–10⁶ bril that outweighs the whole room in the
+        # brightness mean. 5000 lx is about what the scene's 4 W lamps give right above them (4,100 lx).
         "constraints": [{"objects": ["Table"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 150},
                         {"objects": ["North Wall", "South Wall", "West Wall", "East Wall"], "quantity": "illuminance",
                          "stat": "max", "op": "<=", "value": 600},
                         {"objects": ["Table", "Floor"], "quantity": "luminance", "stat": "ratio", "op": "<=",
-                         "value": 5}],
+                         "value": 5},
+                        {"objects": ["Ceiling"], "quantity": "illuminance", "stat": "max", "op": "<=", "value": 5000}],
         "optimizer": {"max_iterations": 500},  # the default method: lbfgsb and paper starts, the best kept
     }
 

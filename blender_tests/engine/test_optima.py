@@ -7,11 +7,12 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, optimize
-from radioptimization_addon.engine.optimize.multistart import start_plan
+from radioptimization_addon.engine.optimize.multistart import hop_plan, start_plan
 from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
 from radioptimization_addon.engine.spec import parse_sections
+from radioptimization_addon.engine.variables import _tangent_basis as tangent_basis
 
 
 def problem_of(model, free, terms=(), goals=(), adaptation="differentiated", **kwargs):
@@ -296,8 +297,9 @@ def test_multistart_is_deterministic_and_keeps_the_best(two_lamps):
     [{"object": "Lamp", "variable": "power"}, {"object": "Desk", "variable": "reflectance", "max": 0.9}],
 ], ids=["powers", "with-reflectance"])
 def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free):
-    """Method auto, 4 starts (lbfgsb and paper from the scene's values, then random points): every start
-    runs from a reset problem, so a pool of 2 processes returns bit for bit what 1 process returns."""
+    """Method auto with 4 first starts (lbfgsb and paper from the scene's values, then random points),
+    then its hops and polish: every start runs from a reset problem, so a pool of 2 processes returns
+    bit for bit what 1 process returns."""
     terms = [{"term": "clear", "sense": "max"}, {"term": "power", "weight": 0.05}]
     runs = {}
     for workers in (1, 2):
@@ -306,22 +308,87 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
         runs[workers] = optimize(build_problem(two_lamps, design), options=design.optimizer, seed=3)
     one, two = runs[1], runs[2]
     assert two.workers == 2 and one.workers == 1
-    assert one.start_methods == two.start_methods == ["lbfgsb", "paper", "lbfgsb", "paper"]
+    assert one.start_methods[:4] == two.start_methods[:4] == ["lbfgsb", "paper", "lbfgsb", "paper"]
+    hops = len(hop_plan(np.zeros(2), build_problem(two_lamps, design).variables.names))
+    assert one.start_methods[4:4 + hops] == ["scan"] * hops  # the hops (then polishes, if any is distinct)
+    assert one.start_methods == two.start_methods
     np.testing.assert_array_equal(one.x, two.x)
     assert one.objective == two.objective and one.best_start == two.best_start
     assert one.start_objectives == two.start_objectives
     # the kept start is the best one (its final evaluation, solved again from cold, agrees to 1e-9)
     assert one.objective == pytest.approx(min(one.start_objectives), rel=1e-9, abs=1e-12)
     assert one.start_objectives[one.best_start] == min(one.start_objectives)
-    assert one.best_method == one.start_methods[one.best_start] and one.kept_start in one.reason
-    # an explicit plan (the benchmark's mixed search) runs exactly those starts: the same plan as the
-    # default's gives the same result bit for bit, in the same pool
+    assert one.best_method.startswith(one.start_methods[one.best_start]) and one.kept_start in one.reason
+    # an explicit plan (the benchmark's mixed search) runs exactly those starts, without hops: the same
+    # plan as the default's first stage gives its starts bit for bit, in the same pool
     problem = build_problem(two_lamps, design)
     v = problem.variables
     plan = start_plan("auto", 4, 3, v.to_unit(v.initial))
     again = optimize(problem, options=design.optimizer, seed=3, plan=[(m, z.copy()) for m, z in plan])
-    np.testing.assert_array_equal(again.x, two.x)
-    assert again.start_objectives == two.start_objectives
+    assert again.start_objectives == two.start_objectives[:4] and again.starts == 4
+
+
+def two_boards(turn=60.0):
+    """A narrow spot (n = 200) straight above a board on the floor ("Far"), and the top of a box
+    ("Near") 1 m closer to it, where the default's first hop turns the spot (u = +0.2 of a ±turn°
+    direction): two basins for least power with 300 lx on the boards' tops, Near's ~3× cheaper."""
+    spot_at, down = np.array([1.5, 1.5, 2.4]), np.array([0.0, 0.0, -1.0])
+    t1, _ = tangent_basis(down)
+    aim = down + np.tan(np.radians(turn)) * 0.2 * t1
+    aim /= np.linalg.norm(aim)
+    near = spot_at + aim * (1.4 / -aim[2])
+    meshes = shapes.room_walls((3.0, 3.0, 2.5), 0.3)
+    meshes.append(shapes.rectangle("Far", (1.5, 1.5, 0.01), (0.1, 0, 0), (0, 0.1, 0), 0.5))
+    # a box, not a thin quad: the model reports the side with more light at build time (the spot aims
+    # at Far then), and a thin quad's underside, lit by Far's pool, would be that side
+    meshes.append(shapes.box("Near", near - (0.1, 0.1, 0.2), near + (0.1, 0.1, 0.0), 0.5))
+    scene = Scene(meshes=meshes, spot_lights=[SpotLight("Spot", spot_at, down, flux=1.0, exponent=200.0)])
+    return RadiosityModel(scene, Settings(max_element_size=0.5, rays_per_side=64))
+
+
+def test_the_default_hops_from_the_worse_basin_to_the_better_one():
+    model = two_boards()
+    free = [{"object": "Spot", "variable": "power", "min": 0, "max": 10},
+            {"object": "Spot", "variable": "direction", "max": 60.0}]
+    goal = {"objects": ["Far", "Near"], "faces": {"facing": "up"}, "quantity": "illuminance", "stat": "avg",
+            "op": ">=", "value": 300.0}
+    design = parse_sections(free, LEAST_POWER, [goal], optimizer={"workers": 1})
+    local = optimize(build_problem(model, design), method="lbfgsb")  # one start: stays aimed at Far
+    found = optimize(build_problem(model, design), options=design.optimizer)
+    assert local.feasible and found.feasible and found.goals[0].achieved >= 297.0
+    assert found.terms["power"] < 0.6 * local.terms["power"]  # Near: the better optimum
+    assert found.best_start >= 2 and "from start" in found.kept_start  # a hop (or its polish) won
+    spot = found.state.spot_direction[0]
+    near_top = model.elements.object_mask(["Near"]) & (model.elements.normal[:, 2] > 0.9)
+    lux = illuminance_lx(model.element_values(found.solution.irradiance))
+    assert lux[near_top].max() > 10 * lux[model.elements.object_mask(["Far"])].max()
+    assert spot[1] < -0.2  # turned towards Near (−y)
+
+
+def test_a_power_subproblem_is_the_problem_at_a_held_shape():
+    """Powers free, the spots' directions and exponents and a reflectance held at a design's values:
+    the same values and power gradients as the whole problem there, from influence factors."""
+    model = two_boards()
+    free = [{"object": "Spot", "variable": "power", "min": 0, "max": 10},
+            {"object": "Spot", "variable": "direction", "max": 60.0},
+            {"object": "Spot", "variable": "exponent", "min": 1, "max": 300},
+            {"object": "Far", "variable": "reflectance", "min": 0.1, "max": 0.9}]
+    goal = {"objects": ["Far", "Near"], "faces": {"facing": "up"}, "quantity": "illuminance", "stat": "avg",
+            "op": ">=", "value": 300.0}
+    problem = build_problem(model, parse_sections(free, [{"term": "private", "sense": "max"}, LEAST_POWER[0]],
+                                                  [goal]))
+    v = problem.variables
+    x = v.from_unit(np.array([0.3, 0.62, 0.45, 0.7, 0.2]))
+    sub = problem.power_subproblem(x)
+    assert sub.influence is not None and sub.variables.size == 1
+    whole, part = problem.evaluate(x), sub.evaluate(np.array([x[0]]))
+    # (to the model's solver tolerance, 1e-6: the whole problem solves, the subproblem combines solves)
+    assert part.objective == pytest.approx(whole.objective, rel=1e-5)
+    np.testing.assert_allclose(part.goal_exact, whole.goal_exact, rtol=1e-5)
+    g_whole = problem.gradient(whole, 1.0, np.ones(1))
+    g_part = sub.gradient(part, 1.0, np.ones(1))
+    assert g_part[0] == pytest.approx(g_whole[0], rel=1e-4)
+    np.testing.assert_array_equal(problem.with_powers(x, sub, np.array([2.5])), np.r_[2.5, x[1:]])
 
 
 def test_power_only_problems_use_influence_factors(two_lamps, count_calls):

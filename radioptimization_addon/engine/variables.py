@@ -139,10 +139,13 @@ def _tangent_basis(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class VariableSet:
     """The free variables of a design problem over a RadiosityModel."""
 
-    def __init__(self, model: RadiosityModel, free: Sequence[FreeVariable], path: str = "free"):
+    def __init__(self, model: RadiosityModel, free: Sequence[FreeVariable], path: str = "free",
+                 cosn: Sequence[int] = ()):
         """``free``: the problem's free variables, already validated (problem.py: names, kinds and
         bounds, and ``check_scene`` against the model's scene); what is left here depends on the model
-        (default bounds, the per-channel reflectance limit of a coloured object)."""
+        (default bounds, the per-channel reflectance limit of a coloured object). ``cosn``: sources that
+        are cos^n spots even if only their power is free (a power subproblem of a problem that frees
+        their shape, optimize/evaluation.py)."""
         self.model = model
         self.warnings: list[str] = []
         el = model.elements
@@ -158,7 +161,7 @@ class VariableSet:
             specs.append((where, f.object, f.variable, f.min, f.max))
 
         cosn_spots = sorted(
-            {self.source_index[n] for _, n, k, _, _ in specs if k in ("direction", "exponent")}
+            {self.source_index[n] for _, n, k, _, _ in specs if k in ("direction", "exponent")} | set(cosn)
         )
         self.converted = [k for k in cosn_spots if model.sources[k].kind == "spot_blender"]
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -96,11 +96,18 @@ class BoundProblem:
         use_influence: bool | None = None,
         goal_indices: Sequence[int] | None = None,
         include_emitters: bool = False,
+        shape: LightingState | None = None,
     ):
+        """``shape``: a power-only problem at the reflectances and spot shapes of another design's lighting
+        state (``power_subproblem``), instead of the scene's."""
         if gradient not in GRADIENT_MODES:
             raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
         self.model = model
-        self.variables = VariableSet(model, free)
+        self.shape = shape
+        self.free = tuple(free)
+        self._rebuild = {"terms": tuple(terms), "goals": tuple(goals), "adaptation": adaptation,
+                         "goal_indices": goal_indices, "include_emitters": include_emitters}
+        self.variables = VariableSet(model, free, cosn=() if shape is None else shape.spot_direction)
         if self.variables.size == 0:
             raise InputError("free: no free variables to optimize")
         self.objective = Objective(terms)
@@ -121,13 +128,15 @@ class BoundProblem:
         if use_influence is None:
             use_influence = self.variables.power_only and gradient == "adjoint"
         self.influence = None
-        if use_influence:
-            if not self.variables.power_only:
+        if use_influence or shape is not None:
+            if not (self.variables.power_only or (shape is not None and all(
+                    f.variable == "power" for f in self.free))):
                 raise InputError("influence factors need a power-only problem")
             t0 = time.perf_counter()
             self.influence = InfluenceFactors(
                 model,
-                units=self.variables.base_units,
+                reflectance=None if shape is None else shape.reflectance,
+                units=self.variables.base_units if shape is None else shape.units,
                 sources=sorted({k for _, k in self.variables.power_variables}),
                 strengths=self.variables.base_strengths,
             )
@@ -144,6 +153,25 @@ class BoundProblem:
         state["_cache"] = OrderedDict()
         state["_last_gradient"] = None
         return state
+
+    def power_subproblem(self, x: np.ndarray) -> BoundProblem:
+        """The problem over this one's free powers alone, every other variable held at design ``x``'s
+        values (reflectances, spot directions and exponents): radiosity is then linear in the powers, so
+        its evaluations are influence factors, without a solve (multistart.py's shape scan). Its
+        designs are this problem's ``x`` with the powers replaced (``with_powers``). Not for problems
+        with work planes (their points' direct light follows the scene's spot shapes)."""
+        if self.planes:
+            raise ValueError("a power subproblem with work planes")
+        free = [f for f in self.free if f.variable == "power"]
+        return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x))
+
+    def with_powers(self, x: np.ndarray, sub: BoundProblem, powers: np.ndarray) -> np.ndarray:
+        """Design ``x`` with its free powers set to a power subproblem's design ``powers``."""
+        out = np.array(x, dtype=np.float64)
+        by_source = {k: float(powers[i]) for i, k in sub.variables.power_variables}
+        for i, k in self.variables.power_variables:
+            out[i] = by_source[k]
+        return out
 
     # ---- evaluation ----
     def reset(self):
@@ -173,7 +201,7 @@ class BoundProblem:
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
-        state = self.variables.state(x)
+        state = self._state(x)
         t0 = time.perf_counter()
         fields = None
         if self.influence is not None:
@@ -188,6 +216,14 @@ class BoundProblem:
         if len(self._cache) > CACHE_SIZE:
             self._cache.popitem(last=False)
         return ev
+
+    def _state(self, x: np.ndarray) -> LightingState:
+        if self.shape is None:
+            return self.variables.state(x)
+        strengths = self.shape.strengths.copy()
+        for i, k in self.variables.power_variables:
+            strengths[k] = x[i]
+        return replace(self.shape, strengths=strengths)
 
     def _measure(self, x, state: LightingState, solution: Solution, fields=None) -> Evaluation:
         """``fields``: the elements' (B, irradiance) when known (influence factors), else from the solution."""
@@ -345,7 +381,7 @@ class BoundProblem:
             z = z0.copy()
             z[j] += step
             x = v.from_unit(z)
-            state = v.state(x)
+            state = self._state(x)
             if self.influence is not None:
                 sol = _InfluenceSolution(self.influence, state.strengths)
                 perturbed = self._measure(x, state, sol, self.influence.element_fields(state.strengths))

@@ -8,20 +8,37 @@ goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to the meth
 ``OPTIMIZER_ADJOINT_TOLERANCE``.
 
 Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's values, the others from
-points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``. Method ``auto``
-(the default) mixes the two methods that each won a study: start 0 is ``lbfgsb`` (augmented Lagrangian
-rounds: the goals first met, then the objective improved), start 1 the ``paper`` method (its stiff
-penalty) from the same scene values, further starts alternate lbfgsb / paper from the random points.
-Every start begins from a reset problem (no cached evaluation, cold warm-starts), so its result does
-not depend on which process ran it or what ran before. The best is kept by one deterministic rule:
-first the starts whose goals are all satisfied, lowest objective; else the least violation; ties to the
-lower start index. The result names the winning start (``best_start``, ``start_methods``).
+points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
+
+Method ``auto`` (the default) searches in three stages, each start from a reset problem (no cached
+evaluation, cold warm-starts), so a start's result does not depend on which process ran it:
+
+1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
+   stiff penalty) from the scene's values, further starts alternating from the random points. Each
+   start ends at the best point it saw (ranked as below) when that beats where its method stopped:
+   lbfgsb's first rounds, whose multipliers are still off, can cross a better design than the one
+   they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end, 0.231 crossed).
+2. hops from the best design so far (``hop_plan``): each free spot direction turned by ±0.2 in u or v
+   (one spot at a time; ~20–50° for the default 80° range), and each free power switched off if on,
+   on at the level of the brightest if off. At every hop the powers are solved again with the other
+   variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
+   evaluation; lbfgsb with the goals). A hop that beats the best starts the next round
+   (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
+   is aimed at, which lamps stay on.
+3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
+   by lbfgsb (at most ``POLISH_ITERATIONS`` iterations).
+
+The best is kept by one deterministic rule: first the starts whose goals are all satisfied, lowest
+objective; else the least violation; ties to the lower start index. The result names the winning start
+(``best_start``; ``best_method`` says which start a hop or polish went on from). Problems with work
+planes or no free power skip stages 2 and 3 (a power subproblem's work-plane points would see the
+scene's spot shapes).
 
 Processes: with ``workers`` > 1 (default: all cores) and a plain Python interpreter (``sys.executable``
 named python*: the CLI or scripts with the ``bpy`` module), starts 1, 2, ... run in a ``spawn`` process
 pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the pickled problem:
 the model's arrays, rebuilding its Embree scene and thread pools), the calling process runs its own share
-(starts 0, W, 2W, ...) with the callback. Inside the Blender binary (the panel, ``blender -b``) no
+(every W-th start of each stage) with the callback. Inside the Blender binary (the panel, ``blender -b``) no
 process is started: spawning would start Blender again, so the starts run one after another, with the
 same result. A ``callback(info)`` after every iteration of the calling process's starts gets an
 ``IterationInfo``; returning True or "stop", or raising ``errors.Cancelled``, stops the run: the
@@ -56,6 +73,14 @@ from .run import Run, Stop
 # downhill, and L-BFGS-B's tests are on f (measured on scripts/bench_optimize.py: an optimum as good, half
 # the adjoint's GMRES steps). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
+# Method auto (module docstring): the turns of a spot's (u, v) in a hop, the level (normalized) above
+# which a power counts as on, the distance (max over normalized coordinates) below which two designs
+# count as one basin, the polish's iterations and the rounds of hops.
+AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
+SWITCH_OFF = 0.01
+DISTINCT = 0.05
+POLISH_ITERATIONS = 150
+HOP_ROUNDS = 3
 
 
 @dataclass
@@ -109,6 +134,7 @@ class _Outcome:
     iterations: int
     evaluations: int
     gradient_evaluations: int
+    z: np.ndarray  # x in normalized coordinates
 
 
 def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -121,14 +147,75 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     return plan
 
 
+def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
+    """Method auto's hops from a design (module docstring): every free spot direction turned by each of
+    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), and every free power switched
+    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest."""
+    power = np.array([label == "power" for _, label in names], dtype=bool)
+    out = []
+    for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
+        for du, dv in AIMS:
+            z = z_best.copy()
+            z[i] += 0.5 * du  # u ∈ [−1, 1] is z = (u + 1)/2
+            z[i + 1] += 0.5 * dv
+            out.append(np.clip(z, 0.0, 1.0))
+    level = float(np.max(z_best[power]))
+    for i in np.nonzero(power)[0]:
+        z = z_best.copy()
+        z[i] = 0.0 if z_best[i] > SWITCH_OFF else level
+        out.append(z)
+    return out
+
+
+def _distinct_best(outcomes: list[_Outcome], count: int, taken: list[np.ndarray] = ()) -> list[_Outcome]:
+    """Up to ``count`` outcomes by rank (ties to the lower index), each more than ``DISTINCT`` (max
+    normalized distance) from those picked before and from the points ``taken``: other basins."""
+    picked: list[_Outcome] = []
+    zs = list(taken)
+    for o in sorted(outcomes, key=lambda o: (o.rank, o.index)):
+        if len(picked) == count:
+            break
+        if all(np.max(np.abs(o.z - z)) > DISTINCT for z in zs):
+            picked.append(o)
+            zs.append(o.z)
+    return picked
+
+
 def processes_available() -> bool:
     """Worker processes can be spawned: a plain Python interpreter, not the Blender binary."""
     return os.path.basename(sys.executable or "").lower().startswith("python")
 
 
-def _run_start(problem, index, method, z0, max_iterations, penalty_weight, callback=None, t_start=None,
-               iteration0=0) -> _Outcome:
-    """One start from a reset problem (the same in any process)."""
+def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=None, t_start=None,
+                iteration0=0) -> _Outcome:
+    """A shape scan's start: the powers optimized (lbfgsb) with every other variable held at z0's values,
+    on the power subproblem (influence factors, no solve per evaluation); the outcome on the problem."""
+    x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
+    sub = problem.power_subproblem(x0)
+    powers0 = np.array([x0[i] for i, _ in problem.variables.power_variables])
+    by_source = dict(zip([k for _, k in problem.variables.power_variables], powers0, strict=True))
+    zs = sub.variables.to_unit(np.array([by_source[k] for _, k in sub.variables.power_variables]))
+    try:
+        o = _run_start(sub, index, "lbfgsb", zs, max_iterations, True, penalty_weight, callback, t_start,
+                       iteration0)
+        stopped = None
+    except _Cancelled as stop:
+        o, stopped = stop.outcome, stop
+    problem.reset()
+    ev = problem.evaluate(problem.with_powers(x0, sub, o.x))
+    outcome = _Outcome(index, "scan", Run.rank(ev), ev.x.copy(), ev.objective, o.converged, o.reason, o.history,
+                       o.iterations, o.evaluations + 1, o.gradient_evaluations, problem.variables.to_unit(ev.x))
+    if stopped is not None:
+        raise _Cancelled(outcome)
+    return outcome
+
+
+def _run_start(problem, index, method, z0, max_iterations, keep_best, penalty_weight, callback=None,
+               t_start=None, iteration0=0) -> _Outcome:
+    """One start from a reset problem (the same in any process). ``keep_best``: the start ends at the best
+    point it saw (Run.rank) if that beats where the method stopped (method auto's stages)."""
+    if method == "scan":
+        return _scan_start(problem, index, z0, max_iterations, penalty_weight, callback, t_start, iteration0)
     problem.reset()
     evaluations0, gradients0 = problem.evaluations, problem.gradient_evaluations
     saved_adjoint, problem.adjoint_tolerance = problem.adjoint_tolerance, OPTIMIZER_ADJOINT_TOLERANCE
@@ -144,11 +231,15 @@ def _run_start(problem, index, method, z0, max_iterations, penalty_weight, callb
             stopped = True
         else:
             stopped = False
-        x = run.x_of(z)  # the method's end point (cancelled: the best point seen)
-        ev = problem.evaluate(x)
-        outcome = _Outcome(index, method, run.rank(ev), x, ev.objective, converged, reason, list(run.history),
-                           run.start_iterations, problem.evaluations - evaluations0,
-                           problem.gradient_evaluations - gradients0)
+        ev = problem.evaluate(run.x_of(z))  # the method's end point (cancelled: the best point seen)
+        if keep_best and not stopped and run.best_rank < run.rank(ev):
+            z = run.best_z
+            ev = problem.evaluate(run.x_of(z))
+            reason = f"{reason}; the best point seen kept"
+        outcome = _Outcome(index, method, run.rank(ev), ev.x.copy(), ev.objective, converged, reason,
+                           list(run.history), run.start_iterations, problem.evaluations - evaluations0,
+                           problem.gradient_evaluations - gradients0,
+                           np.clip(np.asarray(z, dtype=np.float64), 0.0, 1.0))
     finally:
         problem.adjoint_tolerance = saved_adjoint
     if stopped:
@@ -186,6 +277,78 @@ def _worker_start(args) -> _Outcome:
     return _run_start(_WORKER_PROBLEM, *args)
 
 
+class _Starts:
+    """Runs lists of starts: with ``n_workers`` > 1 in a spawn process pool (made once, for every stage)
+    besides the calling process, which runs its share (every n-th start of a list) with the callback."""
+
+    def __init__(self, problem: BoundProblem, n_workers: int, penalty_weight: float, callback, t_start: float):
+        self.problem, self.n_workers, self.penalty_weight = problem, n_workers, penalty_weight
+        self.callback, self.t_start = callback, t_start
+        self.pool: ProcessPoolExecutor | None = None
+        self.problem_file: str | None = None
+        self.finished = False
+
+    def __enter__(self):
+        if self.n_workers > 1:
+            # The problem goes to the workers through a temporary file, not the spawn pipe: a worker that
+            # fails while starting then breaks the pool (its starts run here) instead of blocking the pipe.
+            with tempfile.NamedTemporaryFile("wb", suffix=".radiopt-problem", delete=False) as f:
+                pickle.dump(self.problem, f, protocol=pickle.HIGHEST_PROTOCOL)
+                self.problem_file = f.name
+            self.pool = ProcessPoolExecutor(self.n_workers - 1, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init_worker, initargs=(self.problem_file,))
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        if self.pool is not None:
+            if kind is None:  # every start is in: let the workers and the pool's own thread end cleanly
+                self.pool.shutdown(wait=True)
+            else:  # failing: do not wait for starts still running
+                _stop(self.pool)
+        if self.problem_file is not None:
+            os.unlink(self.problem_file)
+        return False
+
+    def run(self, starts: list[tuple], outcomes: list[_Outcome]) -> bool:
+        """Run ``starts`` ((index, method, z0, max_iterations, keep_best) each), append their outcomes;
+        True if the callback stopped the run (the workers are then stopped, the finished starts kept)."""
+        starts = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
+        n = self.n_workers if self.pool is not None else 1
+        pending = {}
+        for k, a in enumerate(starts):
+            if k % n:
+                try:
+                    pending[a[0]] = self.pool.submit(_worker_start, a)
+                except BrokenProcessPool:  # an earlier stage's worker died: the start runs here
+                    pending[a[0]] = None
+        cancelled = False
+        for a in starts[::n]:
+            iteration0 = sum(o.iterations for o in outcomes)
+            try:
+                outcomes.append(_run_start(self.problem, *a, callback=self.callback, t_start=self.t_start,
+                                           iteration0=iteration0))
+            except _Cancelled as stop:
+                outcomes.append(stop.outcome)
+                cancelled = True
+                break
+        by_index = {a[0]: a for a in starts}
+        for index, future in pending.items():
+            if cancelled:
+                if future is not None and future.done() and not future.cancelled() and future.exception() is None:
+                    outcomes.append(future.result())
+                continue
+            try:
+                if future is None:
+                    raise BrokenProcessPool()
+                outcomes.append(future.result())
+            except BrokenProcessPool:  # a worker could not start (or died): this start runs here
+                outcomes.append(_run_start(self.problem, *by_index[index]))
+        if cancelled and self.pool is not None:
+            _stop(self.pool)
+            self.pool = None
+        return cancelled
+
+
 def optimize(
     problem: BoundProblem,
     method: str = "lbfgsb",
@@ -201,59 +364,48 @@ def optimize(
     """Optimize a BoundProblem with ``options`` (or the method, iterations and starts given one by one,
     checked as the spec's ``optimizer`` section is); see the module docstring. ``workers``: processes
     for the starts when ``options`` are not given (None: all cores). ``plan``: the starts as
-    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model)."""
+    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model; no
+    hops)."""
     if options is None:
         options = OptimizerOptions.checked({"method": method, "max_iterations": max_iterations,
                                             "multi_start": starts, "workers": workers})
     t_start = time.perf_counter()
     v = problem.variables
-    if plan is None:
-        plan = start_plan(options.method, options.multi_start, seed, v.to_unit(v.initial))
-    n_workers = min(len(plan), options.workers or default_threads())
+    z_initial = v.to_unit(v.initial)
+    searched = plan is None and options.method == "auto"
+    power = np.array([label == "power" for _, label in v.names], dtype=bool)
+    hops = searched and power.any() and not problem.planes
+    first = plan if plan is not None else start_plan(options.method, options.multi_start, seed, z_initial)
+    n_workers = min(max(len(first), options.multi_start), options.workers or default_threads())
     if n_workers > 1 and not processes_available():
         n_workers = 1
-    args = [(i, m, z0, options.max_iterations, penalty_weight) for i, (m, z0) in enumerate(plan)]
-    mine = [a for a in args if a[0] % n_workers == 0]
     outcomes: list[_Outcome] = []
-    cancelled = False
-    pool = pending = problem_file = None
-    finished = False
-    if n_workers > 1:
-        # The problem goes to the workers through a temporary file, not the spawn pipe: a worker that
-        # fails while starting then breaks the pool (its starts run here) instead of blocking the pipe.
-        with tempfile.NamedTemporaryFile("wb", suffix=".radiopt-problem", delete=False) as f:
-            pickle.dump(problem, f, protocol=pickle.HIGHEST_PROTOCOL)
-            problem_file = f.name
-        pool = ProcessPoolExecutor(n_workers - 1, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(problem_file,))
-        pending = {a[0]: pool.submit(_worker_start, a) for a in args if a[0] % n_workers != 0}
-    try:
-        for a in mine:
-            iteration0 = sum(o.iterations for o in outcomes)
-            try:
-                outcomes.append(_run_start(problem, *a, callback=callback, t_start=t_start, iteration0=iteration0))
-            except _Cancelled as stop:
-                outcomes.append(stop.outcome)
-                cancelled = True
-                break
-        for index, future in (pending or {}).items():
-            if cancelled:
-                if future.done() and not future.cancelled() and future.exception() is None:
-                    outcomes.append(future.result())
-                continue
-            try:
-                outcomes.append(future.result())
-            except BrokenProcessPool:  # a worker could not start (or died): this start runs here
-                outcomes.append(_run_start(problem, *args[index]))
-        finished = not cancelled
-    finally:
-        if pool is not None:
-            if finished:  # every start is in: let the workers and the pool's own thread end cleanly
-                pool.shutdown(wait=True)
-            else:  # cancelled or failing: do not wait for starts still running
-                _stop(pool)
-        if problem_file is not None:
-            os.unlink(problem_file)
+    origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
+    with _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts:
+        stage = [(i, m, z0, options.max_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
+        cancelled = starts.run(stage, outcomes)
+        if hops and not cancelled:
+            # Hops from the best design: each spot turned, each power switched, the powers solved again
+            # at that shape (power subproblems, no solve per evaluation); again from a hop that won, at
+            # most HOP_ROUNDS times; then the best distinct hops polished.
+            hopped = [min(outcomes, key=lambda o: (o.rank, o.index))]
+            for _ in range(HOP_ROUNDS):
+                best = hopped[-1]
+                stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
+                         for j, z in enumerate(hop_plan(best.z, v.names))]
+                origin.update({a[0]: best.index for a in stage})
+                cancelled = starts.run(stage, outcomes)
+                won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
+                if cancelled or not won.rank < best.rank:
+                    break
+                hopped.append(won)
+            if not cancelled:
+                picked = _distinct_best(outcomes[len(first):], options.multi_start, [hopped[0].z])
+                stage = [(len(outcomes) + j, "lbfgsb", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
+                         for j, o in enumerate(picked)]
+                origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
+                cancelled = starts.run(stage, outcomes)
+    n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
     best = min(outcomes, key=lambda o: (o.rank, o.index))
     converged, reason = best.converged, best.reason
@@ -266,8 +418,9 @@ def optimize(
     unmet = [
         g.miss(val) for g, val, r in zip(problem.goals, ev.goal_exact, goals, strict=True) if not r.satisfied
     ]
-    if len(plan) > 1 and not cancelled:
-        reason = f"start {best.index} ({best.method}) of {len(plan)}: {reason}"
+    best_method = best.method if best.index not in origin else f"{best.method} from start {origin[best.index]}"
+    if n_planned > 1 and not cancelled:
+        reason = f"start {best.index} ({best_method}) of {n_planned}: {reason}"
     if unmet and not cancelled:
         reason = f"{reason}; goals not met: " + "; ".join(unmet)
     return OptimizationResult(
@@ -296,7 +449,7 @@ def optimize(
         solution=ev.solution,
         warnings=list(v.warnings),
         best_start=best.index,
-        best_method=best.method,
+        best_method=best_method,
         start_methods=[o.method for o in outcomes],
         start_objectives=[o.objective for o in outcomes],
         workers=n_workers,

@@ -19,7 +19,6 @@
   + barrier terms μ_b · ((z − 0)⁻⁴ + (1 − z)⁻⁴) (μ_b = 10⁻¹⁶) with z clamped to [ε, 1 − ε]
   (ε = 10⁻⁴) inside the bounds. The penalties leave a slack: at the optimum a goal misses by about
   |∂f̃/∂h| / (2 W A_j) of its value (f̃ the scaled objective), typically well under 1% for A ~ 1 m².
-
 Both take a ``run.Run`` (normalized functions, callback) and return (z, converged, reason).
 """
 
@@ -172,20 +171,12 @@ def lbfgsb(run, z0):
 def paper(run, z0):
     """The paper's method: BFGS on objective + area-weighted quadratic penalties + barrier terms."""
     p = run.p
-    w = run.penalty_weight
     mu_b = PAPER_BARRIER_WEIGHT
 
     def merit(zz):
         zc = np.clip(zz, PAPER_CLAMP, 1.0 - PAPER_CLAMP)
         ev = p.evaluate(run.x_of(zc))
-        f = ev.objective / run.f_scale
-        coefs = None
-        if p.n_goals:
-            h = run.residuals(ev)
-            v = np.where(run.equality, h, np.maximum(run.signs * h, 0.0))
-            f += w * float(np.sum(run.areas * v * v))
-            dv_dh = np.where(run.equality, 1.0, run.signs * (v > 0))
-            coefs = 2.0 * w * run.areas * v * dv_dh / run.goal_scales
+        f, coefs = run.penalty_merit(ev)
         g = run.grad_z(ev, 1.0 / run.f_scale, coefs, "merit")
         f += mu_b * float(np.sum(zc**-4 + (1.0 - zc) ** -4))
         g = g + mu_b * (-4.0 * zc**-5 + 4.0 * (1.0 - zc) ** -5)

@@ -111,6 +111,19 @@ class Run:
     def residuals(self, ev: Evaluation) -> np.ndarray:
         return (ev.goal_smooth - np.array([g.goal.value for g in self.p.goals])) / self.goal_scales
 
+    def penalty_merit(self, ev: Evaluation) -> tuple[float, np.ndarray | None]:
+        """The paper's merit without its barrier (penalty.paper), f/f_scale + W · Σ_j A_j · v_j² (v_j the
+        normalized violation of goal j's smooth stat, A_j its area, W the penalty weight), and the goals'
+        coefficients of its gradient (None without goals)."""
+        f = ev.objective / self.f_scale
+        if not self.p.n_goals:
+            return f, None
+        h = self.residuals(ev)
+        v = np.where(self.equality, h, np.maximum(self.signs * h, 0.0))
+        dv_dh = np.where(self.equality, 1.0, self.signs * (v > 0))
+        return (f + self.penalty_weight * float(np.sum(self.areas * v * v)),
+                2.0 * self.penalty_weight * self.areas * v * dv_dh / self.goal_scales)
+
     def grad_z(self, ev: Evaluation, objective_coef, goal_coefs, tag, element_coefs=None) -> np.ndarray:
         v = self.p.variables
         g = self.p.gradient(ev, objective_coef, goal_coefs, tag=tag, element_coefs=element_coefs)
