@@ -7,9 +7,10 @@ Studies: the demo's two conference-room studies (``clear``, ``private``: scripts
 other samples (sample_blends/*.json, their scenes read from the .blend with the bpy module) and ``bench``,
 scripts/bench_optimize.py's 23-variable office. For every study and form-factor seed: the model is built
 once; then the *default* run (the spec's optimizer options with method and starts left at their
-defaults: method ``auto``) and a *search* of ``--search-starts`` starts on the same model, mixing methods
-(lbfgsb, paper, slsqp in turn, each from the scene's values and from random points), its best feasible
-design kept. Prints per line: study, seed, elements, the default's objective and time, the search's best
+defaults: method ``auto``, its first starts, hops and polish) and a *search* of ``--search-starts``
+starts on the same model, mixing methods (lbfgsb, paper, slsqp in turn, each from the scene's values and
+from random points; each start keeping the best point it crossed, no hops), its best feasible design
+kept. Prints per line: study, seed, elements, the default's objective and time, the search's best
 objective and the start that found it, the gap (default − best) / |best|, whether the default meets every
 goal (within 1%), its power and the luminance ratio of the room's surfaces. Then, per study, the spread
 of the default's objective across seeds. Targets (issue 15): gap ≤ 2%, conference default ≤ 40 s on 2
@@ -121,8 +122,8 @@ def main() -> int:
             key = (r["study"], r["seed"])
             if "best" in r and (key not in earlier or r["search_starts"] > earlier[key]["search_starts"]):
                 earlier[key] = r
-    print(f"cores {os.cpu_count()}; default options: method {OptimizerOptions().method}, "
-          f"{OptimizerOptions().multi_start} starts", flush=True)
+    print(f"cores {os.cpu_count()}, load {os.getloadavg()[0]:.1f}; default options: method "
+          f"{OptimizerOptions().method}, {OptimizerOptions().multi_start} starts", flush=True)
     for name, scene_of, design in studies(args.studies):
         scene = scene_of()
         for seed in args.seeds:

@@ -129,7 +129,8 @@ def test_worker_thread_hands_iterations_to_the_main_thread(addon):
     assert scene.radiopt.status.has_result and scene.radiopt.goals[0].satisfied
     assert any("Optimized" in m for _, m in op.reports)
     kept = messages[-1].data["result"]["result"]  # the message says which start won
-    assert f"start {kept.best_start} ({kept.start_methods[kept.best_start]}) kept" in scene.radiopt.status.message
+    assert f"{kept.kept_start} kept" in scene.radiopt.status.message
+    assert kept.best_method.startswith(kept.start_methods[kept.best_start])
 
 
 def test_cancel_keeps_the_best_design_so_far(addon):

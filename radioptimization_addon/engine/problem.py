@@ -45,7 +45,7 @@ FACINGS = ("up", "down", "side")
 FACE_KEYS = ("facing", "within_deg", "material", "attribute")
 WORK_PLANE_KEYS = ("over", "height", "margin", "spacing")
 OPS = (">=", "<=", "=")
-METHODS = ("auto", "lbfgsb", "slsqp", "trust-constr", "paper")  # auto: lbfgsb and paper starts mixed
+METHODS = ("auto", "lbfgsb", "slsqp", "trust-constr", "paper")  # auto: lbfgsb and paper starts, hops, polish
 SURFACE_CLASSES = ("auto", "wall", "horizontal", "excluded")  # how the perception terms count a surface
 
 # The one unit table (report v1 spells them in ASCII; ``display_unit`` gives the panel's spelling).
@@ -502,7 +502,7 @@ class DesignGoal:
 
 @dataclass(frozen=True)
 class OptimizerOptions:
-    method: str = "auto"  # optimize/multistart.py: starts of lbfgsb and paper, the best kept
+    method: str = "auto"  # optimize/multistart.py: lbfgsb and paper starts, hops from the best, polish
     max_iterations: int = 200
     multi_start: int = 2
     workers: int | None = None  # all cores

@@ -286,7 +286,7 @@ class _Starts:
         self.callback, self.t_start = callback, t_start
         self.pool: ProcessPoolExecutor | None = None
         self.problem_file: str | None = None
-        self.finished = False
+        self.reported = 0  # iterations the callback was told of
 
     def __enter__(self):
         if self.n_workers > 1:
@@ -323,13 +323,14 @@ class _Starts:
                     pending[a[0]] = None
         cancelled = False
         for a in starts[::n]:
-            iteration0 = sum(o.iterations for o in outcomes)
             try:
                 outcomes.append(_run_start(self.problem, *a, callback=self.callback, t_start=self.t_start,
-                                           iteration0=iteration0))
+                                           iteration0=self.reported))
             except _Cancelled as stop:
                 outcomes.append(stop.outcome)
                 cancelled = True
+            self.reported += outcomes[-1].iterations  # the callback's iteration count runs on over stages
+            if cancelled:
                 break
         by_index = {a[0]: a for a in starts}
         for index, future in pending.items():
