@@ -19,7 +19,7 @@ evaluation, cold warm-starts), so a start's result does not depend on which proc
    lbfgsb's first rounds, whose multipliers are still off, can cross a better design than the one
    they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end, 0.231 crossed).
 2. hops from the best design so far (``hop_plan``): each free spot direction turned by ±0.2 in u or v
-   (one spot at a time; ~20–50° for the default 80° range), and each free power switched off if on,
+   (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
    on at the level of the brightest if off. At every hop the powers are solved again with the other
    variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
    evaluation; lbfgsb with the goals). A hop that beats the best starts the next round
@@ -188,7 +188,7 @@ def processes_available() -> bool:
 
 def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=None, t_start=None,
                 iteration0=0) -> _Outcome:
-    """A shape scan's start: the powers optimized (lbfgsb) with every other variable held at z0's values,
+    """A hop (method "scan"): the powers optimized (lbfgsb) with every other variable held at z0's values,
     on the power subproblem (influence factors, no solve per evaluation); the outcome on the problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
     sub = problem.power_subproblem(x0)
