@@ -327,7 +327,7 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
     bake_sizes: dict = {}
     notes += color_attributes.write_radiosity(model, study.final_solution, result_meshes=False, corner=corner,
                                               state=state, bake=study.design.bake, stats=bake_sizes,
-                                              progress=lambda f: progress.stage("writing", f))
+                                              progress=lambda f: progress.stage("colour_attributes", f))
     t_bake = time.perf_counter() - t0
     progress.line(f"corner colours: {corner.sensors:,} sensors in {t_corners:.1f} s"
                   + (f"; bake copies of {len(bake_sizes)} objects in {t_bake:.1f} s" if bake_sizes else ""))
