@@ -389,6 +389,7 @@ def test_a_power_subproblem_is_the_problem_at_a_held_shape():
     g_part = sub.gradient(part, 1.0, np.ones(1))
     assert g_part[0] == pytest.approx(g_whole[0], rel=1e-4)
     np.testing.assert_array_equal(problem.with_powers(x, sub, np.array([2.5])), np.r_[2.5, x[1:]])
+    np.testing.assert_array_equal(problem.powers_of(x, sub), x[:1])
 
 
 def test_power_only_problems_use_influence_factors(two_lamps, count_calls):

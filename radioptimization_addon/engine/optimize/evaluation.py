@@ -165,6 +165,11 @@ class BoundProblem:
         free = [f for f in self.free if f.variable == "power"]
         return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x))
 
+    def powers_of(self, x: np.ndarray, sub: BoundProblem) -> np.ndarray:
+        """A power subproblem's design: design ``x``'s free powers in ``sub``'s variable order."""
+        by_source = {k: float(x[i]) for i, k in self.variables.power_variables}
+        return np.array([by_source[k] for _, k in sub.variables.power_variables])
+
     def with_powers(self, x: np.ndarray, sub: BoundProblem, powers: np.ndarray) -> np.ndarray:
         """Design ``x`` with its free powers set to a power subproblem's design ``powers``."""
         out = np.array(x, dtype=np.float64)

@@ -192,9 +192,7 @@ def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=Non
     on the power subproblem (influence factors, no solve per evaluation); the outcome on the problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
     sub = problem.power_subproblem(x0)
-    powers0 = np.array([x0[i] for i, _ in problem.variables.power_variables])
-    by_source = dict(zip([k for _, k in problem.variables.power_variables], powers0, strict=True))
-    zs = sub.variables.to_unit(np.array([by_source[k] for _, k in sub.variables.power_variables]))
+    zs = sub.variables.to_unit(problem.powers_of(x0, sub))
     try:
         o = _run_start(sub, index, "lbfgsb", zs, max_iterations, True, penalty_weight, callback, t_start,
                        iteration0)
