@@ -249,17 +249,27 @@ def _object_pieces(oid: int, m, max_element_size: float, refine=None):
     return dict(tri=ptri, bary=pbary, source=idx[local], area=0.5 * norm, normal=normal, key=key), dropped, len(idx)
 
 
-def _refined_pieces(ptri, pbary, local, s: float, centres, radii, levels):
-    """Pieces in refinement regions split again to s/2^level (the finest region containing the piece's
-    centre); returns the pieces, their barycentric corners in the source triangle, source, level."""
+def region_levels(points: np.ndarray, regions) -> np.ndarray:
+    """Refinement level (M,) at points: the finest of one object's regions (centres (K, 3), radii (K,),
+    levels (K,)) that contains each point, 0 outside them all (or with no regions)."""
     from scipy.spatial import cKDTree
 
-    level = np.zeros(len(ptri), dtype=np.int64)
-    hits = cKDTree(ptri.mean(axis=1)).query_ball_point(centres, radii)  # per region, the pieces inside
+    level = np.zeros(len(points), dtype=np.int64)
+    if regions is None or not len(points):
+        return level
+    centres, radii, levels = regions
+    hits = cKDTree(points).query_ball_point(centres, radii)  # per region, the points inside
     counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
     if counts.sum():
         np.maximum.at(level, np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]),
                       np.repeat(np.asarray(levels, dtype=np.int64), counts))
+    return level
+
+
+def _refined_pieces(ptri, pbary, local, s: float, centres, radii, levels):
+    """Pieces in refinement regions split again to s/2^level (the finest region containing the piece's
+    centre); returns the pieces, their barycentric corners in the source triangle, source, level."""
+    level = region_levels(ptri.mean(axis=1), (centres, radii, levels))
     out = [(ptri[level == 0], pbary[level == 0], local[level == 0], level[level == 0])]
     for lv in np.unique(level[level > 0]):
         sel = np.nonzero(level == lv)[0]

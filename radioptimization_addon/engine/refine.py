@@ -14,8 +14,8 @@ elements per marked one.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from .meshing import region_levels
 from .photometry import luminance
 
 REFINE_ROUNDS = 3
@@ -36,19 +36,6 @@ def element_jumps(model, solution) -> np.ndarray:
     return worst
 
 
-def _levels_at(points: np.ndarray, regions) -> np.ndarray:
-    """Refinement level at points (M,) of one object's regions (centres, radii, levels)."""
-    level = np.zeros(len(points), dtype=np.int64)
-    if regions is None or not len(points):
-        return level
-    centres, radii, levels = regions
-    hits = cKDTree(points).query_ball_point(centres, radii)
-    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
-    if counts.sum():
-        np.maximum.at(level, np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]), np.repeat(levels, counts))
-    return level
-
-
 def refinement_regions(model, solution, bound: float, previous: dict) -> dict | None:
     """The regions ({object index: (centres, radii, levels)}) for the next round: ``previous`` plus one
     finer level around each element whose largest jump exceeds ``bound``; None when none is marked."""
@@ -57,7 +44,7 @@ def refinement_regions(model, solution, bound: float, previous: dict) -> dict | 
     level = np.zeros(el.count, dtype=np.int64)
     for oid, regions in previous.items():
         on = np.nonzero(el.object_id == oid)[0]
-        level[on] = _levels_at(el.centroid[on], regions)
+        level[on] = region_levels(el.centroid[on], regions)
     marked = np.nonzero((worst > bound) & (level < REFINE_ROUNDS))[0]
     room = (model.settings.max_elements - el.count) // NEW_ELEMENTS_PER_SPLIT
     if len(marked) > room:
