@@ -224,6 +224,22 @@ def test_the_output_filter_drops_only_the_noise(capfd):
     assert out == "a line of output\n"
 
 
+def test_the_output_filter_runs_no_python_thread_during_the_render(capfd):
+    """Blender releases the GIL around a ``bpy.ops`` call; on Python 3.11 another Python thread that runs
+    meanwhile (a pipe reader woken by the render's log) made a Cycles render crash with SIGSEGV in about
+    one run in three. The filter must leave only the calling thread running inside its block."""
+    import threading
+
+    from radioptimization_addon.blender.gpu_output import filtered_output
+
+    before = {t.ident for t in threading.enumerate()}
+    with filtered_output():
+        os.write(1, b"kept\n")
+        inside = {t.ident for t in threading.enumerate()}
+    assert inside <= before
+    assert capfd.readouterr().out == "kept\n"
+
+
 def test_cycles_render_and_the_users_own_mesh_in_the_report(tmp_path):
     """``images.cycles_samples`` in the spec adds a Cycles render of the result; the pictures also show the
     scene's own meshes with the Radiosity colours the run wrote; report.html shows both."""

@@ -4,9 +4,9 @@ Workbench (and Cycles' display) renders start Blender's GPU module in the proces
 EGL, Blender probes context configurations and the failing probes print ``EGL Error (0x3009):
 EGL_BAD_MATCH ...`` straight to the C-level stderr (fd 2, not Python's ``sys.stderr``) before one
 succeeds; the render also logs ``render | Saved: '<temporary file>'`` on stdout. ``filtered_output``
-sends fds 1 and 2 through pipes for the duration of a render and drops exactly those lines; everything
-else (real errors, warnings, Python output) passes through unchanged, line by line. ``backend_description`` names the
-GPU backend the pictures used, for the one line a non-quiet run prints.
+captures fds 1 and 2 for the duration of a render and drops exactly those lines; everything else (real
+errors, warnings, Python output) passes through unchanged, in order, when the render ends.
+``backend_description`` names the GPU backend the pictures used, for the one line a non-quiet run prints.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import contextlib
 import os
 import re
 import sys
-import threading
+import tempfile
 
 NOISE = (
     re.compile(rb"^EGL Error \(0x3009\): EGL_BAD_MATCH"),  # failed context probes before one succeeds
@@ -30,38 +30,36 @@ def is_noise(line: bytes) -> bool:
 @contextlib.contextmanager
 def _filtered_fd(fd: int, stream, drop):
     """Within the block, lines written to ``fd`` for which ``drop(line)`` holds are discarded; the others
-    reach the real file. Falls back to no filtering when the descriptor cannot be redirected."""
+    reach the real file when the block ends. Falls back to no filtering when the descriptor cannot be
+    redirected.
+
+    The block's output goes to an unnamed temporary file, filtered afterwards, not through a pipe read by
+    a thread: no Python thread may run while the block's ``bpy.ops`` call runs. Blender releases the GIL
+    around an operator, and on Python 3.11 its C code then takes "another thread holds the GIL" for "this
+    thread holds it" and touches Python objects unlocked: a Cycles render crashed (SIGSEGV) in about one
+    run in three while a pump thread woke on the render's log lines."""
     try:
         stream.flush()
         saved = os.dup(fd)
-        read_end, write_end = os.pipe()
     except (OSError, ValueError):
         yield
         return
-
-    def pump():
-        with os.fdopen(read_end, "rb", buffering=0) as pipe:
-            pending = b""
-            while chunk := pipe.read(65536):
-                pending += chunk
-                *lines, pending = pending.split(b"\n")
-                for line in lines:
-                    if not drop(line):
-                        os.write(saved, line + b"\n")
-            if pending and not drop(pending):
-                os.write(saved, pending)
-
-    reader = threading.Thread(target=pump, name=f"radiopt-fd{fd}", daemon=True)
-    os.dup2(write_end, fd)
-    os.close(write_end)
-    reader.start()
-    try:
-        yield
-    finally:
-        stream.flush()
-        os.dup2(saved, fd)  # closes the pipe's last write end: the reader sees the end and finishes
-        reader.join(timeout=10)
-        os.close(saved)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), fd)
+        try:
+            yield
+        finally:
+            stream.flush()
+            os.dup2(saved, fd)
+            os.close(saved)
+            captured.seek(0)
+            *lines, last = captured.read().split(b"\n")
+            kept = b"".join(line + b"\n" for line in lines if not drop(line))
+            if last and not drop(last):
+                kept += last
+            if kept:
+                stream.flush()
+                os.write(fd, kept)
 
 
 @contextlib.contextmanager
