@@ -11,7 +11,11 @@ the estimate, then one optimizer evaluation (objective + adjoint gradient, warm 
 optimization: the mean over 10 nearby points) with 16 free lamp powers, the wall washers' directions and
 two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat.
 
-    python scripts/bench_living_room.py [--element-size 0.25] [--detail 6]
+    python scripts/bench_living_room.py [--element-size 0.25] [--detail 6] [--refine-error 0.02]
+
+With ``--refine-error`` (settings.refine_error) the baseline refines the light mesh and prints, per
+light mesh of the refinement, its elements, estimated interpolation error (largest over the objects)
+and the seconds of its build and of its solve and error estimate.
 """
 
 from __future__ import annotations
@@ -93,10 +97,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--element-size", type=float, default=Settings().max_element_size)
     ap.add_argument("--detail", type=int, default=6, help="bevel grid cells per rounded-box face side")
+    ap.add_argument("--refine-error", type=float, default=0.0, help="settings.refine_error (0: no refinement)")
     args = ap.parse_args(argv)
     scene = living_room(args.detail)
     triangles = sum(len(m.triangles) for m in scene.meshes)
-    settings = Settings(max_element_size=args.element_size, max_elements=10**6)
+    settings = Settings(max_element_size=args.element_size, max_elements=10**6, refine_error=args.refine_error)
     t0, c0 = time.perf_counter(), time.process_time()
     model = RadiosityModel(scene, settings)
     sol = model.solve()
@@ -109,6 +114,10 @@ def main(argv=None):
           f"{model.form_factor_nnz / 1e6:.1f} M form-factor non-zeros, {sol.info.iterations} GMRES iterations")
     print(f"baseline: {wall:.1f} s wall, {cpu:.1f} s CPU (stage wall/CPU s: {stages}); peak {peak:.2f} GB, "
           f"estimate {estimated_memory_gb(el.count, settings, len(model.sources), el.piece_count):.2f} GB")
+    for k, r in enumerate(model.refinement_history):
+        print(f"refinement {'start' if k == 0 else f'round {k}'}: {r['elements']:,} elements, estimated error "
+              f"{100 * r['error']:.2f}% of the object's mean (worst object); built in {r['build_seconds']:.1f} s, "
+              f"solved and estimated in {r['estimate_seconds']:.1f} s")
     free = [{"object": f"Downlight {i:02d}", "variable": "power", "min": 0.0, "max": 60.0} for i in range(12)]
     free += [{"object": f"Washer {i}", "variable": "power", "min": 0.0, "max": 100.0} for i in range(4)]
     free += [{"object": f"Washer {i}", "variable": "direction", "max": 30.0} for i in range(4)]

@@ -158,22 +158,59 @@ def floor_error(model, exact) -> float:
     return float(np.mean(np.abs(got - want)) / np.mean(want))
 
 
-def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements():
-    """settings.refine_error: the light mesh is refined where neighbouring elements' irradiance jumps by
-    more than the bound (here across the shadow's edge, the only place). Measured: 0.25 m elements
-    2.3% off the closed form; refined (3 rounds, elements down to 3 cm along the edge) 0.3% with 4.7k
-    elements, where uniform 6 cm elements (12k) are 0.5% and uniform 3 cm (49k) 0.3%."""
+SHADOW_SETTINGS = dict(max_element_size=0.25, rays_per_side=16, direct_samples=64)
+
+
+@pytest.fixture(scope="module")
+def shadow_models():
+    """The shadow scene's light mesh at 0.25 m, refined at a 0.3% bound, and uniform at 6 cm."""
     scene, exact = shadow_scene()
-    settings = dict(max_element_size=0.25, rays_per_side=16, direct_samples=64)
-    coarse = RadiosityModel(scene, Settings(**settings))
-    refined = RadiosityModel(scene, Settings(**settings, refine_error=0.2))
-    uniform = RadiosityModel(scene, Settings(**{**settings, "max_element_size": 0.0625}))
+    coarse = RadiosityModel(scene, Settings(**SHADOW_SETTINGS))
+    refined = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.003))
+    uniform = RadiosityModel(scene, Settings(**{**SHADOW_SETTINGS, "max_element_size": 0.0625}))
+    return scene, exact, coarse, refined, uniform
+
+
+def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements(shadow_models):
+    """settings.refine_error bounds each object's interpolation error (refine.py): the mean |direct light at
+    probe points − element value| relative to the object's mean, which is what floor_error measures against
+    the closed form. Measured: 0.25 m elements 2.3% off (estimated 2.4%); refined at 0.003 (3 rounds, down
+    to 3 cm along the shadow's edge) 0.39% (estimated 0.35%) with 3.0k elements, where uniform 6 cm elements
+    (12.3k) give 0.52%."""
+    scene, exact, coarse, refined, uniform = shadow_models
     assert coarse.refinement_rounds == 0 and refined.refinement_rounds == 3
     e_coarse, e_refined, e_uniform = (floor_error(m, exact) for m in (coarse, refined, uniform))
     assert e_refined < 0.25 * e_coarse, (e_refined, e_coarse)
     assert e_refined < e_uniform, (e_refined, e_uniform)
     assert refined.elements.count < 0.5 * uniform.elements.count, (refined.elements.count, uniform.elements.count)
+    # the estimate is the error: the start's and the last mesh's within 20% of the closed form's
+    history = refined.refinement_history
+    assert [h["elements"] for h in history][0] == coarse.elements.count
+    assert history[0]["error"] == pytest.approx(e_coarse, rel=0.2)
+    assert history[-1]["error"] == pytest.approx(e_refined, rel=0.2)
+    assert all(b["error"] < a["error"] for a, b in zip(history, history[1:], strict=False))
     # the flat, lit floor far from the edge keeps the coarse size
     far = (np.abs(refined.elements.centroid[:, :2]) > 1.2).any(axis=1) & (refined.elements.object_id == 0)
     assert np.median(refined.elements.area[far]) == pytest.approx(np.median(coarse.elements.area[
         (np.abs(coarse.elements.centroid[:, :2]) > 1.2).any(axis=1) & (coarse.elements.object_id == 0)]))
+
+
+def test_a_refinement_round_reuses_and_solves_as_a_full_rebuild_of_its_mesh(shadow_models, monkeypatch):
+    """The rounds reuse the pieces of every object whose regions did not change (the plate, evenly lit,
+    is split once for all four light meshes), and the refined model solves as a model built from scratch
+    on its final light mesh does (to 1e-9)."""
+    from radioptimization_addon.engine import meshing
+
+    scene, _, _, refined, _ = shadow_models
+    calls = []
+    original = meshing._object_pieces
+    monkeypatch.setattr(meshing, "_object_pieces", lambda oid, *a, **k: calls.append(oid) or original(oid, *a, **k))
+    again = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.003))
+    assert again.refinement_rounds == 3 and calls.count(1) == 1 and calls.count(0) == 4, calls
+    assert 1 not in again.refinement_regions
+    fresh = RadiosityModel(scene, Settings(**SHADOW_SETTINGS), refine=refined.refinement_regions)
+    assert fresh.elements.count == refined.elements.count
+    a, b = refined.solve(), fresh.solve()
+    for field in ("radiosity", "irradiance", "direct"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert np.abs(x - y).max() <= 1e-9 * np.abs(y).max(), field

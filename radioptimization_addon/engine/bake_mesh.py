@@ -3,12 +3,14 @@ until linear interpolation of the corner colours reproduces the solution within 
 object's mean radiance; flat regions stay as the artist modelled them.
 
 Refinement works in each source triangle's barycentric coordinates, so UVs and any other corner data of
-the source mesh carry over exactly (``barycentric``). A triangle is tested at a grid of probe points
-(edge and interior points, spaced at most ``probe_spacing`` apart) against the linear interpolation of its
-corner values; a triangle that fails gets its three edges split, and every triangle then splits the edges
-marked on it (1 edge: 2 children, 2 edges: 3, 3 edges: 4), so the mesh stays conforming (no T-junctions)
-and welded. Values come from ``evaluate(triangle, barycentric)``: the point sensors (sensors.py), direct
-light exact, indirect from the light mesh.
+the source mesh carry over exactly (``barycentric``). The criterion is refine.py's, the light mesh's too:
+a triangle is tested at a grid of probe points (``refine.probe_pattern``: edge and interior points,
+spaced at most ``probe_spacing`` apart) against the linear interpolation of its corner values
+(``refine.interpolation_errors``), and the triangles ``refine.split_selection`` picks get their three
+edges split; every triangle then splits the edges marked on it (1 edge: 2 children, 2 edges: 3, 3 edges:
+4), so the mesh stays conforming (no T-junctions) and welded. Values come from
+``evaluate(triangle, barycentric)``: the point sensors (sensors.py), direct light exact, indirect from the
+light mesh.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .refine import interpolation_errors, probe_pattern, relative_error, split_selection
+
 MAX_LEVELS = 14  # refinement rounds
-SPLIT_SHARE = 0.6  # each round splits the triangles holding this share of the interpolation error
 MAX_PROBES_PER_EDGE = 12
 WELD_QUANTUM = 1e-6  # metres: bake vertices closer than this are one vertex
 DYADIC = float(2**30)  # barycentric coordinates of midpoints are dyadic: exact keys at this resolution
@@ -81,23 +84,13 @@ def _find_rows(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return np.where(t[idx] == r, idx, -1)
 
 
-def _probe_pattern(n: int) -> np.ndarray:
-    """Barycentric grid points i/n (excluding the three corners): (K, 3)."""
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    keep = (i + j <= n)
-    a, b = i[keep] / n, j[keep] / n
-    pts = np.column_stack([1 - a - b, a, b])
-    corner = np.isclose(pts.max(axis=1), 1.0)
-    return pts[~corner]
-
-
 def adaptive_bake(points: np.ndarray, evaluate, mean: float, max_error: float, probe_spacing: float,
                   min_edge: float, max_triangles: int = 400_000) -> BakeMesh:
     """Refine source triangles ``points`` (S, 3, 3) (world space) until the area-weighted mean difference
     between the solution and the linear interpolation of the corner values (largest channel, measured
     at the probes) is within ``max_error × mean``; triangles whose longest edge is below ``min_edge`` are
     not split, and refinement stops at ``max_triangles``. Each round splits the triangles that hold
-    SPLIT_SHARE of the error, so flat regions stay coarse.
+    refine.SPLIT_SHARE of the error, so flat regions stay coarse.
     ``evaluate(source (M,), barycentric (M, 3))`` returns (radiance (M, 3), lighting (M, 3))."""
     s = len(points)
     cache = _Cache(evaluate)
@@ -112,18 +105,9 @@ def adaptive_bake(points: np.ndarray, evaluate, mean: float, max_error: float, p
         longest = edges.max(axis=1)
         area = 0.5 * np.linalg.norm(np.cross(pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0]), axis=1)
         err_t, worst_t = _probe_errors(cache, source, bary, corner_rad, longest, probe_spacing)
-        contribution = err_t * area * (longest > min_edge)
-        total = float(np.sum(err_t * area)) / max(mean * float(area.sum()), 1e-300)
-        if mean <= 0 or total <= max_error or level == MAX_LEVELS or len(source) >= max_triangles:
+        split = split_selection(err_t, area, mean, max_error, longest > min_edge)
+        if split is None or level == MAX_LEVELS or len(source) >= max_triangles:
             break
-        # split the triangles that hold SPLIT_SHARE of the remaining error, largest contributions first
-        order = np.argsort(contribution)[::-1]
-        cum = np.cumsum(contribution[order])
-        if cum[-1] <= 0:
-            break
-        take = order[: int(np.searchsorted(cum, SPLIT_SHARE * cum[-1])) + 1]
-        split = np.zeros(len(source), dtype=bool)
-        split[take] = contribution[take] > 0
         source, bary = _split(source, bary, pos, split)
         levels = level + 1
     corner_rad, corner_lit = cache.get(np.repeat(source, 3), bary.reshape(-1, 3))
@@ -131,11 +115,10 @@ def adaptive_bake(points: np.ndarray, evaluate, mean: float, max_error: float, p
     q = np.round(pos.reshape(-1, 3) / WELD_QUANTUM).astype(np.int64)
     _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
     area = 0.5 * np.linalg.norm(np.cross(pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0]), axis=1)
-    denom = max(mean, 1e-30) * max(float(area.sum()), 1e-30)
     return BakeMesh(
         vertices=pos.reshape(-1, 3)[first], triangles=np.asarray(inverse).reshape(-1, 3), source=source,
         barycentric=bary, radiance=corner_rad.reshape(-1, 3, 3), lighting=corner_lit.reshape(-1, 3, 3),
-        error=float(np.sum(err_t * area) / denom) if mean > 0 else 0.0,
+        error=relative_error(err_t, area, mean),
         max_error=float(worst_t.max(initial=0.0)) / mean if mean > 0 else 0.0, levels=levels, evaluations=cache.count,
     )
 
@@ -147,13 +130,12 @@ def _probe_errors(cache, source, bary, corner_rad, longest, probe_spacing):
     mean_err, worst_err = np.zeros(t), np.zeros(t)
     for n in np.unique(n_per):
         idx = np.nonzero(n_per == n)[0]
-        pattern = _probe_pattern(int(n))  # (K, 3) in the sub-triangle's own coordinates
+        pattern = probe_pattern(int(n))  # (K, 3) in the sub-triangle's own coordinates
         k = len(pattern)
         b = np.einsum("kj,tjb->tkb", pattern, bary[idx])  # in the source triangle's coordinates
         rad, _ = cache.get(np.repeat(source[idx], k), b.reshape(-1, 3))
         interp = np.einsum("kj,tjc->tkc", pattern, corner_rad[idx])
-        diff = np.abs(rad.reshape(len(idx), k, 3) - interp).max(axis=2)
-        mean_err[idx], worst_err[idx] = diff.mean(axis=1), diff.max(axis=1)
+        mean_err[idx], worst_err[idx] = interpolation_errors(rad.reshape(len(idx), k, 3), interp)
     return mean_err, worst_err
 
 

@@ -279,11 +279,13 @@ def _refined_pieces(ptri, pbary, local, s: float, centres, radii, levels):
     return tuple(np.concatenate([o[i] for o in out]) for i in range(4))
 
 
-def build_elements(scene: Scene, max_element_size: float, progress=None, refine=None) -> Elements:
+def build_elements(scene: Scene, max_element_size: float, progress=None, refine=None, cache=None) -> Elements:
     """The light mesh of a scene (the element limit is checked by the caller, before the expensive
     steps). ``progress(fraction)`` is called after each object (by triangles done, pieces clustered per
     object) and while the objects' pieces are joined and gathered per element (the last 10%). ``refine``:
-    {object index: regions} meshed finer (``_object_pieces``)."""
+    {object index: regions} meshed finer (``_object_pieces``). ``cache``: a dict kept across builds of
+    the same scene and size (refinement rounds): an object whose regions are the same object as last
+    time gets its pieces from it instead of splitting its triangles again."""
     if not np.isfinite(max_element_size) or max_element_size <= 0:
         raise InputError(f"settings.max_element_size: must be a positive number of metres, got {max_element_size}")
     names = [m.name for m in scene.meshes]
@@ -291,7 +293,14 @@ def build_elements(scene: Scene, max_element_size: float, progress=None, refine=
     total = max(1, sum(len(m.triangles) for m in scene.meshes))
     done = n = 0
     for oid, m in enumerate(scene.meshes):
-        part, d, t = _object_pieces(oid, m, max_element_size, None if refine is None else refine.get(oid))
+        regions = None if refine is None else refine.get(oid)
+        if cache is not None and oid in cache and cache[oid][0] is regions:
+            part, d, t = cache[oid][1]
+        else:
+            part, d, t = _object_pieces(oid, m, max_element_size, regions)
+            if cache is not None:
+                cache[oid] = (regions, (part, d, t))
+        part = None if part is None else dict(part)  # the cached arrays stay as they are
         dropped += d
         triangles += t
         done += len(m.triangles)

@@ -43,7 +43,7 @@ class Settings:
     max_iterations: int = 1000
     threads: int | None = None
     final_quality: bool = False  # colours at corners and bakes: smoothed indirect light, 4× area shadow rays
-    refine_error: float = 0.0  # light-mesh refinement (refine.py): largest relative jump between neighbours; 0: off
+    refine_error: float = 0.0  # light-mesh refinement (refine.py): interpolation error bound per object; 0: off
 
 
 # Peak memory of building and solving a model: peak RSS of a fresh process, fitted over
@@ -133,10 +133,21 @@ class ObjectStats:
     luminance_avg_cd_m2: float
 
 
+def _add_seconds(totals: tuple[dict, dict], stages: tuple[dict, dict], already: tuple[dict, dict] = ({}, {})):
+    """Add a model's wall and CPU seconds per stage (beyond ``already``'s) to the totals."""
+    for total, stage, before in zip(totals, stages, already, strict=True):
+        for name, value in stage.items():
+            total[name] = total.get(name, 0.0) + value - before.get(name, 0.0)
+
+
 class RadiosityModel:
-    def __init__(self, scene: Scene, settings: Settings | None = None, progress=None, refine: dict | None = None):
+    def __init__(self, scene: Scene, settings: Settings | None = None, progress=None, refine: dict | None = None,
+                 pieces: dict | None = None, direct_only: bool = False):
         """``refine``: regions meshed finer (refine.py); with ``settings.refine_error`` > 0 and no
-        ``refine`` given, the model refines itself (rebuilt in place, ``refinement_rounds`` times)."""
+        ``refine`` given, the model refines itself (``_refine``: ``refinement_rounds`` rounds, each one's
+        figures in ``refinement_history``). ``pieces``: meshing.build_elements' cache of objects' pieces,
+        shared by the rounds. ``direct_only``: stop after the direct light (a refinement round's light mesh:
+        no form factors, no solve until ``_transport_stage`` runs)."""
         self.scene = scene
         self.settings = settings or Settings()
         self.seconds: dict[str, float] = {}  # wall-clock seconds per stage
@@ -144,15 +155,19 @@ class RadiosityModel:
         self.warnings: list[str] = []
         s = self.settings
         t0 = self._clock()
-        # meshing's bar: the estimate's pass over the triangles (10%), then the build (90%)
+        # meshing's bar: the estimate's pass over the triangles (10%), then the build (90%); a refinement
+        # round skips the estimate (the first build checked the scene, the built count is checked below)
+        if pieces is None and s.refine_error > 0 and refine is None:
+            pieces = {}  # the rounds reuse the unrefined objects' pieces
+        self._pieces = pieces
         estimating = (lambda f: progress("meshing", 0.1 * f)) if progress else None
-        estimate = (estimate_light_mesh(scene, s.max_element_size, estimating) if np.isfinite(s.max_element_size)
-                    else (0, 0))
+        estimate = (estimate_light_mesh(scene, s.max_element_size, estimating)
+                    if np.isfinite(s.max_element_size) and refine is None else (0, 0))
         sources = len(scene.lights) + sum(1 for m in scene.meshes if m.is_emissive)
         self._check_size(*estimate, sources, "about ")  # before anything is built
         self.elements: Elements = build_elements(scene, s.max_element_size,
                                                  progress=(lambda f: progress("meshing", 0.1 + 0.9 * f))
-                                                 if progress else None, refine=refine)
+                                                 if progress else None, refine=refine, cache=pieces)
         self._check_size(self.elements.count, self.elements.piece_count, sources, "")  # before ray casting
         if self.elements.dropped_faces:
             self.warnings.append(
@@ -179,7 +194,19 @@ class RadiosityModel:
             if n else []
         )
         self._lap("direct", t0)
+        self.refinement_rounds = 0
+        self.refinement_history: list[dict] = []
+        self.refinement_regions: dict = {} if refine is None else refine  # the regions this light mesh refines
+        if direct_only:
+            return
+        self._transport_stage(progress)
+        if s.refine_error > 0 and refine is None and n:
+            self._refine(progress)
 
+    def _transport_stage(self, progress) -> None:
+        """Everything after the direct light: the active sides, form factors, the Transport and each
+        element's visible side."""
+        s, n = self.settings, self.elements.count
         # Active sides: those light can reach, directly or through any chain of form factors, plus the
         # emitting ones. The rest (outer faces of closed rooms, insides of closed boxes) stay dark in
         # every lighting state: they are dropped from the system, and no form-factor ray is cast from
@@ -221,32 +248,50 @@ class RadiosityModel:
         self._adjacency = None
         self._visible = None  # element indices with a visible side, and those sides (element_values)
         self._visible_side = None
-        self.refinement_rounds = 0
-        if s.refine_error > 0 and refine is None and n:
-            self._refine(progress)
 
     def _refine(self, progress) -> None:
-        """Rebuild this model on finer light meshes where neighbouring elements' irradiance jumps by more
-        than settings.refine_error of their object's mean (refine.py); the stages' seconds add up."""
-        from .refine import REFINE_ROUNDS, refinement_regions
+        """Refine this model's light mesh where its elements miss the point-evaluated direct light by more
+        than settings.refine_error of their object's mean irradiance (refine.py), and rebuild it on the
+        finest mesh. The objects' means come from this model's solve and stay fixed; the rounds need direct
+        light only, so a round builds the finer mesh (reusing the pieces of every object whose regions did
+        not change), its ray setup and direct light, and no form factors: the last round's mesh, ray setup
+        and direct light are kept and only its form factors and Transport are built. The stages' seconds
+        add up. ``refinement_history``: per light mesh, its elements, estimated error (largest over the
+        objects), the seconds of its build and of its error estimate (the last: plus its form factors)."""
+        from .refine import REFINE_ROUNDS, light_mesh_errors, object_means, refinement_regions
 
-        regions: dict = {}
+        means = object_means(self, self.solve())
         seconds, cpu = dict(self.seconds), dict(self.cpu_seconds)
-        for rounds in range(1, REFINE_ROUNDS + 1):
-            regions = refinement_regions(self, self.solve(), self.settings.refine_error, regions)
-            if regions is None:
+        current, regions, history = self, {}, []
+        built = sum(seconds.values())
+        for rounds in range(REFINE_ROUNDS + 1):
+            t0 = time.perf_counter()
+            errors = light_mesh_errors(current, means)
+            grown = None if rounds == REFINE_ROUNDS else refinement_regions(
+                current, errors, self.settings.refine_error, regions)
+            history.append({"elements": current.elements.count, "error": float(errors[2].max(initial=0)),
+                            "build_seconds": built, "estimate_seconds": time.perf_counter() - t0})
+            if grown is None:
                 break
             try:
-                finer = RadiosityModel(self.scene, self.settings, progress, refine=regions)
+                finer = RadiosityModel(self.scene, self.settings, progress, refine=grown, pieces=self._pieces,
+                                       direct_only=True)
             except LimitError as exc:  # the finer mesh would not fit: keep this one
-                self.warnings.append(f"light-mesh refinement stopped after {rounds - 1} rounds: {exc}")
+                self.warnings.append(f"light-mesh refinement stopped after {rounds} rounds: {exc}")
                 break
-            for mine, theirs in ((seconds, finer.seconds), (cpu, finer.cpu_seconds)):
-                for stage, value in theirs.items():
-                    mine[stage] = mine.get(stage, 0.0) + value
-            self.__dict__.update(finer.__dict__)
-            self.refinement_rounds = rounds
+            _add_seconds((seconds, cpu), (finer.seconds, finer.cpu_seconds))
+            current, regions, built = finer, grown, sum(finer.seconds.values())
+        if current is not self:
+            before = dict(current.seconds), dict(current.cpu_seconds)
+            current._transport_stage(progress)
+            _add_seconds((seconds, cpu), (current.seconds, current.cpu_seconds), before)
+            history[-1]["build_seconds"] += current.seconds["form_factors"]
+            warnings = self.warnings
+            self.__dict__.update(current.__dict__)
+            self.warnings = warnings + [w for w in current.warnings if w not in warnings]
         self.seconds, self.cpu_seconds = seconds, cpu
+        self.refinement_history, self.refinement_rounds = history, len(history) - 1
+        self._pieces = None
 
     @staticmethod
     def _clock() -> tuple[float, float]:
