@@ -116,6 +116,28 @@ def test_panel_problem_spec_panel_round_trip(addon):
     assert back == problem
 
 
+def test_the_panels_refinement_bound_reaches_the_engine(addon):
+    """Settings > Refinement Bound is settings.refine_error of the job's engine Settings (as Max Element Size
+    is), and the model built for the job refines its light mesh with it; 0 (the default) does not refine."""
+    from radioptimization_addon.blender.job import build_model, gather
+
+    lit_room_with_roles(addon)
+    assert addon.radiopt.refine_error == 0.0
+    addon.radiopt.max_element_size, addon.radiopt.rays_per_side = 0.5, 16
+    plain, _ = build_model(gather(bpy.context))
+    assert plain.settings.refine_error == 0.0 and plain.refinement_history == []
+    addon.radiopt.refine_error = 0.01
+    job = gather(bpy.context)
+    assert job.settings.refine_error == pytest.approx(0.01) and job.problem.settings["refine_error"] == \
+        pytest.approx(0.01)
+    model, _ = build_model(job)
+    assert model.settings.refine_error == pytest.approx(0.01)
+    history = model.refinement_history
+    assert model.refinement_rounds >= 1 and len(history) == model.refinement_rounds + 1
+    assert history[-1]["elements"] > history[0]["elements"] == plain.elements.count
+    assert history[-1]["error"] < history[0]["error"]
+
+
 def test_equal_bounds_are_refused_in_the_panels_words(addon):
     lit_room_with_roles(addon)
     lamp = bpy.data.objects["Lamp"]
@@ -131,8 +153,8 @@ def test_equal_bounds_are_refused_in_the_panels_words(addon):
 # a panel -> spec file -> fresh panel round trip; the rest is display, UI or last-result state. A new
 # property fails this test until it is classified.
 SCENE_STUDY = {"objective", "goals", "max_element_size", "rays_per_side", "method", "max_iterations",
-               "multi_start", "seed", "normalize_terms", "final_quality", "bake_mesh", "bake_max_error",
-               "bake_attribute", "bake_display"}
+               "multi_start", "seed", "normalize_terms", "final_quality", "refine_error", "bake_mesh",
+               "bake_max_error", "bake_attribute", "bake_display"}
 SCENE_NOT_STUDY = {"goal_index", "show_results_collection", "use_attribute_colors", "status", "result",
                    "result_plan", "backup"}
 OBJECT_STUDY = {"include", "role", "surface_class", "power_min", "power_max", "reflectance_min", "reflectance_max",
@@ -214,6 +236,7 @@ def test_export_import_round_trips_every_panel_setting(addon, tmp_path):
     props.max_element_size, props.rays_per_side, props.seed = 0.6, 48, 7
     props.method, props.max_iterations, props.multi_start, props.normalize_terms = "slsqp", 77, 2, False
     props.final_quality, props.bake_mesh, props.bake_max_error = True, "BAKE_COPY", 0.05
+    props.refine_error = 0.015
     props.bake_attribute, props.bake_display = "LIGHTING", True
     # a disabled goal between the enabled ones (naming East, which Include leaves out: a disabled goal is
     # kept as it is, the run ignores it)

@@ -323,6 +323,7 @@ class RADIOPT_PT_settings(_Panel, bpy.types.Panel):
         col.prop(props, "max_element_size")
         col.prop(props, "rays_per_side")
         col.prop(props, "final_quality")
+        col.prop(props, "refine_error")
         col = layout.column(heading="Bake")
         col.prop(props, "bake_mesh")
         sub = col.column()

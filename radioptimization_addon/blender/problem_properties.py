@@ -94,7 +94,7 @@ _FIELD_WORDS = {
     ("direction", "max"): "largest turn", ("direction", "min"): "direction",
 }
 _SETTING_WORDS = {"max_element_size": "Max Element Size", "rays_per_side": "Rays per Side", "seed": "Seed",
-                  "final_quality": "Final Quality",
+                  "final_quality": "Final Quality", "refine_error": "Refinement Bound",
                   "method": "Method", "max_iterations": "Max Iterations", "multi_start": "Starts",
                   "normalize_terms": "Relative Weights", "max_elements": "Element Limit (preferences)",
                   "threads": "Threads (preferences)"}
@@ -266,7 +266,8 @@ def problem_from_scene(bscene, engine_scene) -> tuple[DesignProblem, list[int]]:
         terms=tuple(objective_terms(bscene)),
         goals=tuple(goals),
         settings=checked_settings({"max_element_size": metres, "rays_per_side": int(props.rays_per_side),
-                                   "seed": int(props.seed), "final_quality": bool(props.final_quality)}),
+                                   "seed": int(props.seed), "final_quality": bool(props.final_quality),
+                                   "refine_error": float(props.refine_error)}),
         optimizer=OptimizerOptions.checked(options),
         optimizer_given=frozenset(options),
         objects=tuple(object_settings(bscene)),
@@ -363,6 +364,8 @@ def problem_to_scene(bscene, problem: DesignProblem) -> None:
         props.seed = settings["seed"]
     if "final_quality" in settings:
         props.final_quality = settings["final_quality"]
+    if "refine_error" in settings:
+        props.refine_error = settings["refine_error"]
     if "bake" in problem.sections_given:
         bake = problem.bake
         props.bake_mesh, props.bake_max_error = bake.mesh.upper(), bake.max_error

@@ -356,6 +356,13 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
         description="Corner colours and bakes without the Monte Carlo mottle of large walls: the indirect light "
                     "is smoothed over about three elements and area lights get 4x the shadow rays (slower)",
     )
+    refine_error: FloatProperty(
+        name="Refinement Bound", default=0.0, min=_RANGE["refine_error"].lo, max=_RANGE["refine_error"].hi,
+        soft_max=0.1, precision=3, step=0.1,
+        description="Light-mesh refinement (0: off): where the elements miss the light evaluated at points on "
+                    "them by more than this fraction of their object's mean (shadow and spot edges), they are "
+                    "meshed again at half size and solved again, up to 3 rounds",
+    )
     # Bake (design.md "Bakes")
     bake_mesh: EnumProperty(
         name="Bake Mesh", default="OWN",
