@@ -163,10 +163,10 @@ SHADOW_SETTINGS = dict(max_element_size=0.25, rays_per_side=16, direct_samples=6
 
 @pytest.fixture(scope="module")
 def shadow_models():
-    """The shadow scene's light mesh at 0.25 m, refined at a 0.3% bound, and uniform at 6 cm."""
+    """The shadow scene's light mesh at 0.25 m, refined at a 0.2% bound, and uniform at 6 cm."""
     scene, exact = shadow_scene()
     coarse = RadiosityModel(scene, Settings(**SHADOW_SETTINGS))
-    refined = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.003))
+    refined = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.002))
     uniform = RadiosityModel(scene, Settings(**{**SHADOW_SETTINGS, "max_element_size": 0.0625}))
     return scene, exact, coarse, refined, uniform
 
@@ -174,9 +174,9 @@ def shadow_models():
 def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements(shadow_models):
     """settings.refine_error bounds each object's interpolation error (refine.py): the mean |direct light at
     probe points − element value| relative to the object's mean, which is what floor_error measures against
-    the closed form. Measured: 0.25 m elements 2.3% off (estimated 2.4%); refined at 0.003 (3 rounds, down
-    to 3 cm along the shadow's edge) 0.39% (estimated 0.35%) with 3.0k elements, where uniform 6 cm elements
-    (12.3k) give 0.52%."""
+    the closed form. Measured: 0.25 m elements 2.3% off (estimated 2.1%); refined at 0.002 (3 rounds, down
+    to 3 cm along the shadow's edge) 0.42% (estimated 0.38%) with 2.6k elements, where uniform 6 cm
+    elements (13.5k) give 0.52%."""
     scene, exact, coarse, refined, uniform = shadow_models
     assert coarse.refinement_rounds == 0 and refined.refinement_rounds == 3
     e_coarse, e_refined, e_uniform = (floor_error(m, exact) for m in (coarse, refined, uniform))
@@ -205,7 +205,7 @@ def test_a_refinement_round_reuses_and_solves_as_a_full_rebuild_of_its_mesh(shad
     calls = []
     original = meshing._object_pieces
     monkeypatch.setattr(meshing, "_object_pieces", lambda oid, *a, **k: calls.append(oid) or original(oid, *a, **k))
-    again = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.003))
+    again = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.002))
     assert again.refinement_rounds == 3 and calls.count(1) == 1 and calls.count(0) == 4, calls
     assert 1 not in again.refinement_regions
     fresh = RadiosityModel(scene, Settings(**SHADOW_SETTINGS), refine=refined.refinement_regions)

@@ -34,7 +34,7 @@ from .sampling import stratified_unit_square
 SPLIT_SHARE = 0.6  # each round splits the patches holding this share of the object's interpolation error
 REFINE_ROUNDS = 3  # light mesh: at most this many rounds (elements down to s/8)
 NEW_ELEMENTS_PER_SPLIT = 3  # a halved element becomes about four
-ELEMENT_PROBES = 4  # light mesh: probe points per element
+ELEMENT_PROBES = 2  # light mesh: probe points per element (4 cost twice as much and refined no better per element)
 DARK_SHARE = 0.01  # light mesh: an object's mean counts as at least this share of the scene's mean
 
 
