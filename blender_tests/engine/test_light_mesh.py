@@ -196,18 +196,22 @@ def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements(s
 
 
 def test_a_refinement_round_reuses_and_solves_as_a_full_rebuild_of_its_mesh(shadow_models, monkeypatch):
-    """The rounds reuse the pieces of every object whose regions did not change (the plate, evenly lit,
-    is split once for all four light meshes), and the refined model solves as a model built from scratch
-    on its final light mesh does (to 1e-9)."""
-    from radioptimization_addon.engine import meshing
+    """The rounds reuse the pieces and the probed errors of every object whose regions did not change (the
+    plate, evenly lit, is split and probed once for all four light meshes), and the refined model solves
+    as a model built from scratch on its final light mesh does (to 1e-9)."""
+    from radioptimization_addon.engine import meshing, sensors
 
     scene, _, _, refined, _ = shadow_models
-    calls = []
+    calls, probed = [], []
     original = meshing._object_pieces
     monkeypatch.setattr(meshing, "_object_pieces", lambda oid, *a, **k: calls.append(oid) or original(oid, *a, **k))
+    direct = sensors.direct_at_points
+    monkeypatch.setattr(sensors, "direct_at_points", lambda m, p, *a, **k: probed.append(p) or direct(m, p, *a, **k))
     again = RadiosityModel(scene, Settings(**SHADOW_SETTINGS, refine_error=0.002))
     assert again.refinement_rounds == 3 and calls.count(1) == 1 and calls.count(0) == 4, calls
     assert 1 not in again.refinement_regions
+    on_plate = [int(np.sum(np.isclose(p[:, 2], 1.0))) for p in probed]
+    assert len(probed) == 4 and on_plate[0] > 0 and on_plate[1:] == [0, 0, 0], on_plate
     fresh = RadiosityModel(scene, Settings(**SHADOW_SETTINGS), refine=refined.refinement_regions)
     assert fresh.elements.count == refined.elements.count
     a, b = refined.solve(), fresh.solve()

@@ -253,20 +253,22 @@ class RadiosityModel:
         """Refine this model's light mesh where its elements miss the point-evaluated direct light by more
         than settings.refine_error of their object's mean irradiance (refine.py), and rebuild it on the
         finest mesh. The objects' means come from this model's solve and stay fixed; the rounds need direct
-        light only, so a round builds the finer mesh (reusing the pieces of every object whose regions did
-        not change), its ray setup and direct light, and no form factors: the last round's mesh, ray setup
-        and direct light are kept and only its form factors and Transport are built. The stages' seconds
-        add up. ``refinement_history``: per light mesh, its elements, estimated error (largest over the
-        objects), the seconds of its build and of its error estimate (the last: plus its form factors)."""
+        light only, so a round builds the finer mesh (an object whose regions did not change keeps its
+        pieces and its elements' errors), its ray setup and direct light, and no form factors: the last
+        round's mesh, ray setup and direct light are kept and only its form factors and Transport are
+        built. The stages' seconds add up. ``refinement_history``: per light mesh, its elements, estimated
+        error (largest over the objects), the seconds of its build and of its error estimate (the last:
+        plus its form factors)."""
         from .refine import REFINE_ROUNDS, light_mesh_errors, object_means, refinement_regions
 
         means = object_means(self, self.solve())
         seconds, cpu = dict(self.seconds), dict(self.cpu_seconds)
-        current, regions, history = self, {}, []
+        current, regions, history, known = self, {}, [], {}
         built = sum(seconds.values())
         for rounds in range(REFINE_ROUNDS + 1):
             t0 = time.perf_counter()
-            errors = light_mesh_errors(current, means)
+            errors = light_mesh_errors(current, means, (lambda f: progress("refinement", f)) if progress else None,
+                                       known)
             grown = None if rounds == REFINE_ROUNDS else refinement_regions(
                 current, errors, self.settings.refine_error, regions)
             history.append({"elements": current.elements.count, "error": float(errors[2].max(initial=0)),

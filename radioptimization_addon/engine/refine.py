@@ -97,26 +97,42 @@ def object_means(model, solution) -> np.ndarray:
     return np.maximum(mean, DARK_SHARE * float(np.sum(mean * area)) / max(float(area.sum()), 1e-300))
 
 
-def light_mesh_errors(model, means: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def light_mesh_errors(model, means: np.ndarray, progress=None, known: dict | None = None):
     """The light mesh's interpolation error, from its direct light alone (a model built ``direct_only``
     will do): per element the mean |direct light at its probes − its value| (largest channel, W/m², at
     ELEMENT_PROBES stratified points on the side with more direct light, the front where neither has
-    any), and per object its ``relative_error`` against ``means`` (``object_means``). Returns
-    ((N,) errors, (N,) their object's mean, (objects,) relative errors)."""
+    any), and per object its ``relative_error`` against ``means`` (``object_means``); ``progress(fraction)``
+    after each chunk of probes. ``known``: {object index: (its regions, its elements' errors)} from an
+    earlier light mesh of the same scene, updated in place: an object whose regions (``refinement_regions``)
+    are the same object as then has the same elements, which keep their errors (only the others are
+    probed). Returns ((N,) errors, (N,) their object's mean, (objects,) relative errors)."""
     from .sensors import direct_at_points
 
     el = model.elements
     n, k = el.count, ELEMENT_PROBES
-    sides = np.zeros((2 * n, 3))
+    known = {} if known is None else known
+    error = np.zeros(n)
+    probe = np.ones(n, dtype=bool)
+    bounds = np.flatnonzero(np.diff(el.object_id)) + 1  # elements come sorted by object
+    slices = {int(el.object_id[lo]): (lo, hi) for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n], strict=True)}
+    for oid, (lo, hi) in slices.items():
+        regions = model.refinement_regions.get(oid)
+        if oid in known and known[oid][0] is regions and len(known[oid][1]) == hi - lo:
+            error[lo:hi], probe[lo:hi] = known[oid][1], False
+    todo = np.nonzero(probe)[0]
+    sides = np.zeros((2 * len(todo), 3))
     for src in model.sources:
-        sides += src.strength * src.unit
-    back = luminance(sides[n:]) > luminance(sides[:n])
-    value = np.where(back[:, None], sides[n:], sides[:n])
-    points, piece = sample_elements(el, np.arange(n), stratified_unit_square(
-        np.random.default_rng([model.settings.seed, 31]), n, k))
+        sides += src.strength * src.unit[np.r_[todo, n + todo]]
+    back = luminance(sides[len(todo):]) > luminance(sides[:len(todo)])
+    value = np.where(back[:, None], sides[len(todo):], sides[:len(todo)])
+    points, piece = sample_elements(el, todo, stratified_unit_square(
+        np.random.default_rng([model.settings.seed, 31]), len(todo), k))
     normals = el.piece_normal[piece] * np.where(back, -1.0, 1.0)[:, None, None]
-    direct = direct_at_points(model, points.reshape(-1, 3), normals.reshape(-1, 3)).reshape(n, k, 3)
-    error = interpolation_errors(direct, np.broadcast_to(value[:, None, :], direct.shape))[0]
+    direct = direct_at_points(model, points.reshape(-1, 3), normals.reshape(-1, 3),
+                              progress=progress).reshape(len(todo), k, 3)
+    error[todo] = interpolation_errors(direct, np.broadcast_to(value[:, None, :], direct.shape))[0]
+    for oid, (lo, hi) in slices.items():
+        known[oid] = (model.refinement_regions.get(oid), error[lo:hi].copy())
     objects = len(el.object_names)
     area = np.bincount(el.object_id, el.area, minlength=objects)
     weighted = np.bincount(el.object_id, error * el.area, minlength=objects)
