@@ -175,7 +175,7 @@ def test_refinement_at_a_shadow_edge_beats_uniform_meshing_with_fewer_elements(s
     """settings.refine_error bounds each object's interpolation error (refine.py): the mean |direct light at
     probe points − element value| relative to the object's mean, which is what floor_error measures against
     the closed form. Measured: 0.25 m elements 2.3% off (estimated 2.1%); refined at 0.002 (3 rounds, down
-    to 3 cm along the shadow's edge) 0.42% (estimated 0.38%) with 2.6k elements, where uniform 6 cm
+    to 3 cm along the shadow's edge) 0.41% (estimated 0.37%) with 2.7k elements, where uniform 6 cm
     elements (13.5k) give 0.52%."""
     scene, exact, coarse, refined, uniform = shadow_models
     assert coarse.refinement_rounds == 0 and refined.refinement_rounds == 3

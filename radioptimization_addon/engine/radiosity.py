@@ -256,9 +256,9 @@ class RadiosityModel:
         light only, so a round builds the finer mesh (an object whose regions did not change keeps its
         pieces and its elements' errors), its ray setup and direct light, and no form factors: the last
         round's mesh, ray setup and direct light are kept and only its form factors and Transport are
-        built. The stages' seconds add up. ``refinement_history``: per light mesh, its elements, estimated
-        error (largest over the objects), the seconds of its build and of its error estimate (the last:
-        plus its form factors)."""
+        built. The stages' seconds add up (the estimates' in ``seconds["refinement"]``).
+        ``refinement_history``: per light mesh, its elements, estimated error (largest over the objects),
+        the seconds of its build and of its error estimate (the last: plus its form factors)."""
         from .refine import REFINE_ROUNDS, light_mesh_errors, object_means, refinement_regions
 
         means = object_means(self, self.solve())
@@ -266,13 +266,15 @@ class RadiosityModel:
         current, regions, history, known = self, {}, [], {}
         built = sum(seconds.values())
         for rounds in range(REFINE_ROUNDS + 1):
-            t0 = time.perf_counter()
+            t0 = self._clock()
             errors = light_mesh_errors(current, means, (lambda f: progress("refinement", f)) if progress else None,
                                        known)
             grown = None if rounds == REFINE_ROUNDS else refinement_regions(
                 current, errors, self.settings.refine_error, regions)
+            wall, cpu_now = self._clock()
+            _add_seconds((seconds, cpu), ({"refinement": wall - t0[0]}, {"refinement": cpu_now - t0[1]}))
             history.append({"elements": current.elements.count, "error": float(errors[2].max(initial=0)),
-                            "build_seconds": built, "estimate_seconds": time.perf_counter() - t0})
+                            "build_seconds": built, "estimate_seconds": wall - t0[0]})
             if grown is None:
                 break
             try:

@@ -17,10 +17,11 @@ REFINE_ROUNDS levels (s/8). The light mesh's probes are ELEMENT_PROBES stratifie
 its lit side; its interpolant's indirect part is the element's own (the same field at the probes), so
 what the probes measure is how far the exact direct light strays from the element's value: shadow and
 spot edges, the fall-off next to lamps and emitters. That needs no solve: a round's light mesh gets its
-direct light only (radiosity.RadiosityModel._refine), the objects' means staying those of the first
-solve. Regions only grow, so a later round never
-coarsens an earlier one; the element limit (``Settings.max_elements``) caps each round (about 3 new
-elements per marked one).
+direct light only (radiosity.RadiosityModel._refine), the objects' means (irradiance, at least
+DARK_SHARE of the scene's) staying those of the first solve. With only REFINE_ROUNDS rounds, a light-mesh
+object splits at least the share of its error that the bound asks to remove. Regions only grow, so a
+later round never coarsens an earlier one; the element limit (``Settings.max_elements``) caps each round
+(about 3 new elements per marked one).
 """
 
 from __future__ import annotations
