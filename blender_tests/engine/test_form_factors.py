@@ -187,6 +187,38 @@ def test_solves_meet_their_tolerance_and_do_not_depend_on_threads():
     np.testing.assert_array_equal(out[1][1], out[2][1])
 
 
+def test_channels_are_solved_side_by_side_with_one_product_per_step():
+    """The three channels share each product with F (an (n, 3) product per GMRES step, not one per channel
+    and step), and agree with an exact sparse LU solve of each channel's system."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix(n=1500, per_row=20)
+    n = F.shape[0]
+    rng = np.random.default_rng(7)
+    rho = rng.uniform(0.2, 0.95, (n, 3))
+    rhs = rng.random((n, 3))
+    tr = Transport(F, tolerance=1e-10, threads=1)
+    widths = []
+    inner = tr.F
+
+    class Counting:
+        def __matmul__(self, x):
+            widths.append(x.shape[1] if x.ndim == 2 else 1)
+            return inner @ x
+
+    tr.F = Counting()
+    x, info = tr.solve(rho, rhs)
+    assert info.converged and info.residual <= 1e-10
+    assert set(widths) == {3}  # every product carries all three channels
+    assert len(widths) < 0.5 * info.iterations  # info.iterations counts steps per channel
+    for c in range(3):
+        exact = splu((sp.identity(n) - sp.diags(rho[:, c]) @ F).tocsc()).solve(rhs[:, c])
+        np.testing.assert_allclose(x[:, c], exact, rtol=1e-8, atol=1e-12 * np.abs(exact).max())
+
+
 def test_chained_channels_start_from_the_previous_channel():
     """Grey surfaces under white light: channel 1 and 2 solve from channel 0's solution, which is theirs."""
     from radioptimization_addon.engine.solver import Transport

@@ -8,17 +8,19 @@ are sampled as area sources in lights.py), so nothing is counted twice.
 Adjoint (for exact gradients, optimization issue):   (I − F^T diag(ρ_c)) λ_c = g_c
 so that for any scalar f(R), df = λ · d(ρ∘H) + λ · (dρ ∘ F R).
 
-Both are solved by GMRES (scipy.sparse.linalg) to a relative residual tolerance; the operator's
-spectral radius is at most max ρ < 1, so it converges in tens of iterations. Warm starts (x0) make
-re-solves during an optimization cheap.
+Both are solved by restarted GMRES (``lockstep_gmres``) to a relative residual tolerance, the three
+channels side by side: each step is one product of F with an (n, 3) block, which costs about twice a
+one-column product (scipy's kernel) instead of three times. The operator's spectral radius is at most
+max ρ < 1, so it converges in tens of steps (the residual falls ~3× per step in rooms); warm starts
+(x0) make re-solves during an optimization cheap.
 
 A ``SolutionSpan`` keeps the last few solutions of one kind with their products (forward: R and F R;
 adjoint: w = ρ∘λ and Fᵀ w). The product of any combination of them is then known, so the combination
 with the least residual for a new reflectance and right-hand side costs no product; a forward solve
-only solves for the remainder. GMRES ends by checking A x with one product, which is also the product
-the span (and the irradiance H + F R) needs: no solve makes a product of its own for them. During
-scripts/bench_optimize.py's optimization a forward solve takes about 3 products per channel instead of
-8 (measured).
+only solves for the remainder. Each GMRES cycle ends with the product of its correction, which checks
+the true residual and is also the product the span (and the irradiance H + F R) needs: no solve makes
+a product of its own for them. During scripts/bench_optimize.py's optimization a forward solve takes
+about 3 products per channel instead of 8 (measured).
 
 The products with F and Fᵀ (nearly all of a solve's time) run on row blocks of equal non-zeros in a
 thread pool: scipy's sparse kernels release the GIL, and each row's sum is the same as in one product,
@@ -27,17 +29,18 @@ so results are bit-identical for any thread count (measured on 2 cores: 1.8× fa
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import LinearOperator, gmres
+from scipy.linalg import solve_triangular
 
 from .raycast import default_threads
 
 FLOAT64_COPY_MAX_NNZ = 40_000_000  # below this, keep a float64 copy of F for faster, exact matvecs
-RESTART = 40  # GMRES restart length (solves converge in ~10 steps per channel; restarts are rare)
+RESTART = 24  # GMRES restart length (solves converge in ~10 steps per channel; restarts are rare)
 SPAN_MEMORY = 64_000_000  # bytes per SolutionSpan (12 pairs up to ~110k active sides, fewer above)
 SPREAD_MAX_ROWS = 0.2  # Transport.spread reads only the non-zero rows of F below this fraction of them
 PARALLEL_MIN_NNZ = 200_000  # smaller products run in the calling thread (pool overhead ~ 50 µs)
@@ -95,32 +98,162 @@ class SolutionSpan:
     y = R) or M = Fᵀ (adjoint: y = ρ ∘ λ). Both systems read (I − diag(ρ) M) y = c (forward c = b;
     adjoint c = ρ ∘ b, and λ = b + M y), so for any ρ the residual of a combination Σ α_j y_j is known
     without a product with F, and the least-residual combination is a small least-squares problem.
-    The products come free with each solve (scipy's GMRES checks its answer with one)."""
+    The products come free with each solve (each GMRES cycle ends with one)."""
 
     def __init__(self, n: int, size: int = 12):
-        # 7 arrays of n float64 per pair (y, M y for 3 channels, and the fit's buffer), within SPAN_MEMORY
-        self.size = max(1, min(int(size), SPAN_MEMORY // (56 * max(n, 1))))
+        # 9 arrays of n float64 per pair (y, M y and the fit's buffer, for 3 channels), within SPAN_MEMORY
+        self.size = max(1, min(int(size), SPAN_MEMORY // (72 * max(n, 1))))
         self.y = np.zeros((3, self.size, n))
         self.my = np.zeros((3, self.size, n))
         self.count = np.zeros(3, dtype=int)  # pairs added per channel (the newest at (count − 1) % size)
-        self._ay = np.empty((self.size, n))  # y_j − ρ ∘ M y_j (allocating it per fit took half the fit)
+        self._ay = np.empty((3, self.size, n))  # y_j − ρ ∘ M y_j (allocating it per fit took half the fit)
 
     def add(self, c: int, y: np.ndarray, my: np.ndarray):
         k = self.count[c] % self.size
         self.y[c, k], self.my[c, k] = y, my
         self.count[c] += 1
 
-    def fit(self, c: int, rho: np.ndarray, target: np.ndarray):
-        """α minimizing ||target − Σ_j α_j (y_j − ρ ∘ M y_j)||, with Σ α_j y_j, Σ α_j M y_j and the
-        residual; None while channel c has no pairs."""
+    def recycled(self, c: int, rho: np.ndarray) -> Recycled | None:
+        """Channel c's pairs as a Recycled space for reflectance ``rho``; None while it has no pairs."""
         m = min(int(self.count[c]), self.size)
         if m == 0:
             return None
-        y, my, ay = self.y[c, :m], self.my[c, :m], self._ay[:m]
+        y, my, ay = self.y[c, :m], self.my[c, :m], self._ay[c, :m]
         np.multiply(my, rho, out=ay)
         np.subtract(y, ay, out=ay)
-        alpha = np.linalg.lstsq(ay @ ay.T, ay @ target, rcond=1e-12)[0]
-        return alpha @ y, alpha @ my, target - alpha @ ay
+        return Recycled(ay, np.linalg.pinv(ay @ ay.T, rcond=1e-12, hermitian=True), y, my)
+
+    def fit(self, c: int, rho: np.ndarray, target: np.ndarray):
+        """α minimizing ||target − Σ_j α_j (y_j − ρ ∘ M y_j)||, with Σ α_j y_j, Σ α_j M y_j and the
+        residual; None while channel c has no pairs."""
+        space = self.recycled(c, rho)
+        if space is None:
+            return None
+        alpha = space.coefficients(target)
+        return alpha @ space.y, alpha @ space.my, target - alpha @ space.ay
+
+
+@dataclass
+class Recycled:
+    """Earlier solutions y_j of one channel's system A y = y − ρ ∘ M y with their products: rows ``y``,
+    ``my`` = M y_j and ``ay`` = A y_j (m, n), and ``gram_pinv`` = (ay ayᵀ)⁺. A solve whose Krylov space
+    is augmented by them (lockstep_gmres) keeps every residual orthogonal to the ay_j: the directions
+    the earlier solutions found cost no further product (GCRO-style recycling)."""
+
+    ay: np.ndarray
+    gram_pinv: np.ndarray
+    y: np.ndarray
+    my: np.ndarray
+
+    def coefficients(self, v: np.ndarray) -> np.ndarray:
+        """α of the least-squares projection Σ α_j ay_j of v."""
+        return self.gram_pinv @ (self.ay @ v)
+
+
+class KrylovWork:
+    """The buffers of lockstep_gmres, kept between solves (per thread): allocating them per step (fresh
+    pages of a few MB each) took as long as the arithmetic on them (measured on the living room at 67k
+    elements). Not pickled: a worker process makes its own."""
+
+    def __init__(self):
+        self._local = threading.local()
+
+    def get(self, name: str, shape: tuple) -> np.ndarray:
+        arrays = self._local.__dict__.setdefault("arrays", {})
+        a = arrays.get(name)
+        if a is None or a.shape != shape:
+            a = arrays[name] = np.empty(shape)
+        return a
+
+    def __getstate__(self):
+        return {}
+
+    def __setstate__(self, state):
+        self.__init__()
+
+
+def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol: np.ndarray, restart: int,
+                   max_steps: int, recycled: list[Recycled | None] | None = None, work: KrylovWork | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    """Solve (I − diag(r_c) M) y_c = b_c for the columns c of (n, k) ``r`` and ``b`` at once: restarted
+    GMRES, one Krylov space per column, all extended by one product M @ (n, k) per step (one pass over
+    the matrix for all columns: ~2× the cost of a one-column product for three). A column stops when
+    its residual is within ``atol[c]``; each cycle ends with the product of its correction, so the true
+    residual is checked. ``recycled[c]``: earlier solutions of column c's system; each cycle starts from
+    the least-residual combination of them (their products are known: no product). Returns (y, M y,
+    steps summed over the columns, converged). Classical Gram–Schmidt, repeated when it cancels
+    (Kahan's criterion), as batched matrix products on reused buffers (``work``)."""
+    n, k = b.shape
+    work = work if work is not None else KrylovWork()
+    recycled = recycled if recycled is not None else [None] * k
+    y = np.zeros((n, k)) if x0 is None else np.array(x0, dtype=np.float64)
+    p = np.zeros((n, k)) if x0 is None else np.asarray(M @ y)
+    steps = np.zeros(k, dtype=np.int64)
+    V = work.get("basis", (k, restart + 1, n))  # the Krylov bases, one per column (rows)
+    x, w, u = work.get("x", (n, k)), work.get("w", (k, n)), work.get("u", (k, 1, n))
+    while True:
+        res = np.ascontiguousarray((b - (y - r * p)).T)  # (k, n)
+        for c, space in enumerate(recycled):
+            if space is not None:
+                alpha = space.coefficients(res[c])
+                y[:, c] += alpha @ space.y
+                p[:, c] += alpha @ space.my
+                res[c] -= alpha @ space.ay
+        beta = np.sqrt(np.einsum("kn,kn->k", res, res))
+        active = (beta > atol) & (steps < max_steps)
+        if not active.any():
+            return y, p, int(steps.sum()), bool(np.all(beta <= atol))
+        np.multiply(res, (active / np.where(active, beta, 1.0))[:, None], out=V[:, 0])
+        H = np.zeros((k, restart + 1, restart))
+        g = np.zeros((k, restart + 1))
+        g[:, 0] = np.where(active, beta, 0.0)
+        cs, sn = np.zeros((k, restart)), np.zeros((k, restart))
+        used = np.zeros(k, dtype=np.int64)  # this cycle's steps per column
+        for j in range(restart):
+            np.copyto(x, V[:, j].T)
+            mx = np.asarray(M @ x)
+            np.multiply(r, mx, out=mx)
+            np.subtract(x, mx, out=mx)
+            np.copyto(w, mx.T)  # A v_j, (k, n)
+            basis = V[:, : j + 1]
+            before = np.sqrt(np.einsum("kn,kn->k", w, w))
+            h = np.matmul(basis, w[:, :, None])[:, :, 0]
+            np.matmul(h[:, None, :], basis, out=u)
+            np.subtract(w, u[:, 0], out=w)
+            after = np.sqrt(np.einsum("kn,kn->k", w, w))
+            if np.any(after < 0.5 * before):  # cancellation: orthogonalize once more
+                h2 = np.matmul(basis, w[:, :, None])[:, :, 0]
+                np.matmul(h2[:, None, :], basis, out=u)
+                np.subtract(w, u[:, 0], out=w)
+                h += h2
+                after = np.sqrt(np.einsum("kn,kn->k", w, w))
+            col = np.zeros((k, j + 2))
+            col[:, : j + 1], col[:, j + 1] = h, after
+            for i in range(j):  # the earlier Givens rotations, for all columns at once
+                a, c2 = col[:, i].copy(), col[:, i + 1].copy()
+                col[:, i], col[:, i + 1] = cs[:, i] * a + sn[:, i] * c2, cs[:, i] * c2 - sn[:, i] * a
+            den = np.hypot(col[:, j], col[:, j + 1])
+            safe = np.where(den > 0, den, 1.0)
+            cs[:, j] = np.where(den > 0, col[:, j] / safe, 1.0)
+            sn[:, j] = np.where(den > 0, col[:, j + 1] / safe, 0.0)
+            col[:, j], col[:, j + 1] = den, 0.0
+            H[:, : j + 2, j] = np.where(active[:, None], col, 0.0)
+            g[:, j + 1] = np.where(active, -sn[:, j] * g[:, j], 0.0)
+            g[:, j] = np.where(active, cs[:, j] * g[:, j], g[:, j])
+            used += active
+            steps += active
+            breakdown = after <= 1e-14 * np.maximum(before, 1e-300)
+            active &= (np.abs(g[:, j + 1]) > atol) & ~breakdown & (steps < max_steps)
+            np.multiply(w, (active / np.where(active, after, 1.0))[:, None], out=V[:, j + 1])
+            if not active.any():
+                break
+        d = np.zeros((n, k))
+        for c in range(k):
+            m = int(used[c])
+            if m:
+                d[:, c] = solve_triangular(H[c, :m, :m], g[c, :m]) @ V[c, :m]
+        y += d
+        p += np.asarray(M @ d)
 
 
 @dataclass
@@ -147,6 +280,7 @@ class Transport:
         self.n = F.shape[0]
         self.tolerance = tolerance
         self.max_iterations = max_iterations
+        self._work = KrylovWork()
 
     def spread(self, g: np.ndarray) -> np.ndarray:
         """Fᵀ g for (n, 3) g, e.g. an illuminance cotangent pulled back to the radiosities. Goals read a
@@ -166,59 +300,45 @@ class Transport:
     ) -> tuple[np.ndarray, SolveInfo]:
         """Per channel: (I − diag(ρ) M) y = t, forward with M = F, t = b, x = y; adjoint with M = Fᵀ,
         t = ρ ∘ b (y = w = ρ ∘ λ), λ = b + Fᵀ w. ``x0``: None, an (n, 3) guess of x or a SolutionSpan
-        (start from its best combination and solve for the rest; the solution is added to it)."""
+        (start from its best combination and solve for the rest; the solution is added to it). The
+        channels are solved side by side (lockstep_gmres: one product with F for all of them)."""
         tol = self.tolerance if tolerance is None else float(tolerance)
         M = self.FT if adjoint else self.F
         span = x0 if isinstance(x0, SolutionSpan) else None
-        out, product = np.zeros_like(rhs), np.zeros_like(rhs)
-        total_iters = 0
-        worst = 0.0
-        ok = True
-        for c in range(rhs.shape[1]):
-            r = rho[:, c]
-            t = r * rhs[:, c] if adjoint else rhs[:, c]
-            if not np.any(t):  # nothing to solve: y = 0 (adjoint: λ = b)
-                out[:, c] = rhs[:, c] if adjoint else 0.0
-                continue
-            last = [None, None]  # the latest product's input and output: GMRES ends by checking A y
-
-            def apply(y, r=r, last=last):
-                p = M @ y
-                last[0], last[1] = y.copy(), p
-                return y - r * p
-
-            op = LinearOperator((self.n, self.n), matvec=apply, dtype=np.float64)
-            known, known_p, target, guess = 0.0, 0.0, t, None  # y = known + the GMRES solution
-            fit = span.fit(c, r, t) if span is not None else None
-            if fit is not None:
-                known, known_p, target = fit
-            elif x0 is not None and span is None:
-                guess = r * x0[:, c] if adjoint else x0[:, c]
-            elif chain_channels and c > 0 and np.any(out[:, c - 1]):
-                prev = rhs[:, c - 1]
-                guess = out[:, c - 1] * np.divide(rhs[:, c], prev, out=np.zeros(len(prev)), where=prev != 0)
-                guess = r * guess if adjoint else guess
-            t_norm = np.linalg.norm(t)
-            history = [1.0]
-            y, info = gmres(
-                op, target, x0=guess, rtol=0.0, atol=tol * t_norm, restart=RESTART,
-                maxiter=max(1, self.max_iterations // RESTART), callback=history.append, callback_type="pr_norm",
-            )
-            total_iters += len(history) - 1
-            if not np.any(y):
-                p = np.zeros(self.n)
-            elif last[0] is not None and np.array_equal(last[0], y):
-                p = last[1]
-            else:
-                p = M @ y
-            y, p = known + y, known_p + p
-            worst = max(worst, float(np.linalg.norm(t - (y - r * p)) / t_norm))
-            ok &= info == 0
-            out[:, c] = rhs[:, c] + p if adjoint else y
-            product[:, c] = p
-            if span is not None:
-                span.add(c, y, p)
-        return out, SolveInfo(total_iters, worst, bool(ok and worst <= 10 * tol), product)
+        t = rho * rhs if adjoint else rhs
+        out = np.array(rhs, dtype=np.float64) if adjoint else np.zeros_like(rhs, dtype=np.float64)
+        product = np.zeros_like(out)  # channels with nothing to solve: y = 0 (adjoint: λ = b)
+        lit = [c for c in range(rhs.shape[1]) if np.any(t[:, c])]
+        if not lit:
+            return out, SolveInfo(0, 0.0, True, product)
+        t = np.ascontiguousarray(t[:, lit], dtype=np.float64)
+        r = np.ascontiguousarray(rho[:, lit], dtype=np.float64)
+        guess, recycled = None, None
+        if span is not None:
+            recycled = [span.recycled(c, r[:, i]) for i, c in enumerate(lit)]
+        elif x0 is not None:
+            guess = (rho * x0 if adjoint else x0)[:, lit]
+        t_norm = np.linalg.norm(t, axis=0)
+        atol = tol * t_norm
+        if chain_channels and not adjoint and span is None and x0 is None and len(lit) > 1:
+            # the first channel alone, the others from its solution scaled by the ratio of right-hand sides
+            y0, p0, steps0, ok0 = lockstep_gmres(M, r[:, :1], t[:, :1], None, atol[:1], RESTART, self.max_iterations)
+            prev = rhs[:, lit[0]]
+            ratio = np.divide(rhs[:, lit[1:]], prev[:, None], out=np.zeros((len(prev), len(lit) - 1)),
+                              where=prev[:, None] != 0)
+            y1, p1, steps1, ok1 = lockstep_gmres(M, r[:, 1:], t[:, 1:], y0 * ratio, atol[1:], RESTART,
+                                                 self.max_iterations)
+            y, p, steps, ok = np.hstack([y0, y1]), np.hstack([p0, p1]), steps0 + steps1, ok0 and ok1
+        else:
+            y, p, steps, ok = lockstep_gmres(M, r, t, guess, atol, RESTART, self.max_iterations, recycled, self._work)
+        residual = np.linalg.norm(t - (y - r * p), axis=0) / t_norm
+        out[:, lit] = rhs[:, lit] + p if adjoint else y
+        product[:, lit] = p
+        if span is not None:
+            for i, c in enumerate(lit):
+                span.add(c, y[:, i], p[:, i])
+        worst = float(residual.max())
+        return out, SolveInfo(int(steps), worst, bool(ok and worst <= 10 * tol), product)
 
     def solve(
         self, rho: np.ndarray, rhs: np.ndarray, x0: np.ndarray | SolutionSpan | None = None,
