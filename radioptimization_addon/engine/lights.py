@@ -45,6 +45,13 @@ class SampleGeometry:
         """Mean over each side's S samples of weight · g -> (2N,) (weight: scalar or per sample)."""
         return np.bincount(self.side, weights=weight * self.g, minlength=self.sides) / self.samples
 
+    def direction64(self) -> np.ndarray:
+        """``direction`` in float64, kept after the first call (a spot re-evaluated at every optimizer
+        step converted it each time)."""
+        if getattr(self, "_direction64", None) is None:
+            self._direction64 = self.direction.astype(np.float64)
+        return self._direction64
+
 
 @dataclass
 class Source:
@@ -61,18 +68,28 @@ class Source:
     emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
+    _cosn_last: tuple | None = field(default=None, repr=False, compare=False)  # cosn_unit's last (key, result)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
     def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
-        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction``."""
-        c = np.clip(self.geometry.direction @ direction, 0.0, None)
-        intensity = (exponent + 1.0) / (2.0 * np.pi) * c**exponent
-        return self.geometry.per_side(intensity)
+        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction``. The last result is
+        kept: a design whose other variables moved (a finite-difference step, a power change) does not
+        evaluate this spot again. Read-only."""
+        key = (np.asarray(direction, dtype=np.float64).tobytes(), float(exponent))
+        if self._cosn_last is not None and self._cosn_last[0] == key:
+            return self._cosn_last[1]
+        c = np.maximum(self.geometry.direction64() @ direction, 0.0)
+        np.power(c, exponent, out=c)
+        c *= (exponent + 1.0) / (2.0 * np.pi)
+        unit = self.geometry.per_side(c)
+        unit.flags.writeable = False
+        self._cosn_last = (key, unit)
+        return unit
 
     def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray):
         """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn."""
         geo = self.geometry
-        d = geo.direction.astype(np.float64)
+        d = geo.direction64()
         c = d @ direction
         lit = c > 0
         d, c = d[lit], c[lit]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.blas import daxpy
 
 from .errors import LimitError
 from .form_factors import form_factors, ray_offset
@@ -330,13 +331,13 @@ class RadiosityModel:
 
     def direct(self, strengths: np.ndarray | None = None, units: list[np.ndarray] | None = None) -> np.ndarray:
         """Direct irradiance H (na, 3) for the given source strengths (and per-unit irradiances)."""
-        h = np.zeros((self.n_active, 3))
+        total = np.zeros(2 * self.elements.count * 3)  # over all sides: in-place sums, one gather at the end
         for k, src in enumerate(self.sources):
             s = src.strength if strengths is None else strengths[k]
             if s != 0:
                 u = src.unit if units is None else units[k]
-                h += s * u[self.active]
-        return h
+                total = daxpy(np.ascontiguousarray(u, dtype=np.float64).reshape(-1), total, a=float(s))
+        return total.reshape(-1, 3)[self.active]
 
     def strengths(self) -> np.ndarray:
         return np.array([src.strength for src in self.sources], dtype=np.float64)

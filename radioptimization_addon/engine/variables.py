@@ -422,8 +422,10 @@ class VariableSet:
         model = self.model
         active = model.active
         grad = np.zeros(self.size)
+        d_all = np.zeros((2 * model.elements.count, 3))  # over all sides: a dot with each unit, no gathers
+        d_all[active] = d_direct
         for i, k in self._power:
-            g = float(np.sum(d_direct * state.units[k][active]))
+            g = float(np.vdot(d_all, state.units[k]))
             e = self._emission_unit.get(k)
             if e is not None:
                 g += float(np.sum(d_emission * e))
@@ -433,12 +435,10 @@ class VariableSet:
         for r in self._reflectance:
             if d_side_reflectance is not None:
                 grad[r.index] = float(np.sum(d_side_reflectance[r.sides] * r.side_base)) / r.start_luminance
-        two_n = 2 * model.elements.count
         for k, spot in self.spots.items():
             if spot.direction_index is None and spot.exponent_index is None:
                 continue
-            weight = np.zeros(two_n)
-            weight[active] = state.strengths[k] * (d_direct @ spot.color)
+            weight = state.strengths[k] * (d_all @ spot.color)
             direction, dv_du, dv_dv = self._direction(spot, x)
             d_dir, d_exp = model.sources[k].cosn_gradients(direction, self._exponent(spot, x), weight)
             if spot.direction_index is not None:
