@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .meshing import Elements, sample_elements
 from .raycast import RayCaster
-from .sampling import cosine_directions, stratified_unit_square
+from .sampling import cosine_directions, orthonormal_frames, stratified_unit_square
 
 RAYS_PER_CHUNK = 1 << 19
 
@@ -63,7 +63,11 @@ def form_factors(
     if n == 0 or not len(rows):
         return sp.csr_matrix((len(rows), ns), dtype=dtype)
     k = int(rays_per_side)
-    piece_normal = elements.piece_normal32
+    # each piece's normal and tangent frame for its front (rows < P) and back: gathered per ray (the
+    # frames were computed per ray, ~15% of the stage's arithmetic besides the rays)
+    piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
+    frames = np.concatenate(orthonormal_frames(piece_normal), axis=1)  # (2P, 6): both tangents, one gather
+    pieces_total = len(elements.piece_normal32)
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)
     starts = list(range(0, len(rows), chunk))
@@ -75,9 +79,11 @@ def form_factors(
         m = len(sides)
         # Stratify origins and directions independently; strata are paired in random order.
         origins, piece = sample_elements(elements, elem, stratified_unit_square(rng, m, k))
-        sign = np.where(sides < n, 1.0, -1.0).astype(np.float32)[:, None]
-        normals = (piece_normal[piece.reshape(-1)] * np.repeat(sign, k, axis=0))
-        dirs = cosine_directions(normals, stratified_unit_square(rng, m, k).reshape(-1, 1, 2)).reshape(-1, 3)
+        ray_piece = piece.reshape(-1) + pieces_total * np.repeat(sides >= n, k)
+        normals = np.take(piece_normal, ray_piece, axis=0)
+        tangents = np.take(frames, ray_piece, axis=0)
+        dirs = cosine_directions(normals, stratified_unit_square(rng, m, k).reshape(-1, 1, 2),
+                                 (tangents[:, :3], tangents[:, 3:])).reshape(-1, 3)
         origins = origins.reshape(-1, 3).astype(np.float32) + eps * normals
         del piece
         return _tally_hits(elements, caster, origins, dirs, m, k, dtype)

@@ -492,10 +492,12 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
         reach = NEAR_RADII * float(emitter.tri_radius.max())
         box_gap = np.maximum(np.maximum(emitter.lo - p, p - emitter.hi), 0.0)
         cand = np.nonzero(np.einsum("qk,qk->q", box_gap, box_gap) < reach * reach)[0]  # near its bounding box
-        pairs = emitter.tree.query_ball_point(p[cand], reach, return_sorted=False) if len(cand) else []
-        counts = np.fromiter((len(x) for x in pairs), dtype=np.int64, count=len(pairs))
-        pi = np.repeat(cand, counts)
-        ti = np.concatenate([np.asarray(x, dtype=np.int64) for x in pairs]) if counts.sum() else np.zeros(0, np.int64)
+        # every (point, triangle centroid) pair within reach, as arrays (a list per point cost a Python
+        # loop over the points: ~10% of the direct-light stage on the living room), in (point, triangle) order
+        pairs = (cKDTree(p[cand]).sparse_distance_matrix(emitter.tree, reach, output_type="ndarray")
+                 if len(cand) else np.zeros(0, dtype=[("i", np.int64), ("j", np.int64), ("v", np.float64)]))
+        order = np.lexsort((pairs["j"], pairs["i"]))
+        pi, ti = cand[pairs["i"][order]], pairs["j"][order].astype(np.int64)
         keep = np.linalg.norm(p[pi] - emitter.centroid[ti], axis=1) < NEAR_RADII * emitter.tri_radius[ti]
         pi, ti = pi[keep], ti[keep]
     out = np.zeros((g, 2, 3))

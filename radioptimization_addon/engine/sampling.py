@@ -48,12 +48,16 @@ def orthonormal_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, t2
 
 
-def cosine_directions(normals: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Cosine-weighted directions (T, S, 3) about unit ``normals`` (T, 3) from samples ``uv`` (T, S, 2)."""
+def cosine_directions(normals: np.ndarray, uv: np.ndarray, frames: tuple | None = None) -> np.ndarray:
+    """Cosine-weighted directions (T, S, 3) about unit ``normals`` (T, 3) from samples ``uv`` (T, S, 2).
+    ``frames``: ``orthonormal_frames(normals)`` when the caller has them (e.g. gathered per piece)."""
     r = np.sqrt(uv[..., 0])
     phi = 2.0 * np.pi * uv[..., 1]
     x = r * np.cos(phi)
     y = r * np.sin(phi)
     z = np.sqrt(np.clip(1.0 - uv[..., 0], 0.0, 1.0))
-    t1, t2 = orthonormal_frames(normals)
-    return x[..., None] * t1[:, None] + y[..., None] * t2[:, None] + z[..., None] * normals[:, None]
+    t1, t2 = orthonormal_frames(normals) if frames is None else frames
+    out = x[..., None] * t1[:, None]
+    out += y[..., None] * t2[:, None]
+    out += z[..., None] * normals[:, None]
+    return out
