@@ -8,8 +8,9 @@ downlights, 4 cos^n wall washers and a ceiling area panel. Props' bevel grids ma
 
 Prints: triangles, light-mesh elements, active sides, seconds per stage (wall and CPU), peak memory and
 the estimate, then one optimizer evaluation (objective + adjoint gradient, warm as inside an
-optimization: the mean over 10 nearby points) with 16 free lamp powers, the wall washers' directions and
-two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat.
+optimization: the median over 10 nearby points) with 16 free lamp powers, the wall washers' directions
+and two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat: once with the adjoint
+solved at the model's tolerance, once at the optimizers' own (what an optimization's evaluations cost).
 
     python scripts/bench_living_room.py [--element-size 0.25] [--detail 6]
 """
@@ -36,6 +37,7 @@ from bench_scale import rounded_box, uv_sphere  # noqa: E402
 
 from radioptimization_addon.engine import shapes  # noqa: E402
 from radioptimization_addon.engine.optimize import build_problem  # noqa: E402
+from radioptimization_addon.engine.optimize.multistart import OPTIMIZER_ADJOINT_TOLERANCE  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb  # noqa: E402
 from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections  # noqa: E402
@@ -119,20 +121,27 @@ def main(argv=None):
     problem = build_problem(model, parse_sections(free, goals, constraints))
     v = problem.variables
     coefs = np.ones(problem.n_goals)
-    rng = np.random.default_rng(0)
-    x0 = v.to_unit(v.initial)
-    problem.gradient(problem.evaluate(v.from_unit(x0)), 1.0, coefs)  # the first (cold) evaluation
-    times, cpu_times = [], []
-    for _ in range(10):  # nearby points, as an optimizer's line search visits them
-        x0 = np.clip(x0 + rng.normal(0, 0.01, x0.shape), 0.0, 1.0)
-        t, c = time.perf_counter(), time.process_time()
-        problem.gradient(problem.evaluate(v.from_unit(x0)), 1.0, coefs)
-        times.append(time.perf_counter() - t)
-        cpu_times.append(time.process_time() - c)
-    print(f"optimizer evaluation (objective + adjoint gradient, {v.size} variables, warm): "
-          f"median {np.median(times):.3f} s wall ({np.median(cpu_times):.3f} s CPU), "
-          f"max {max(times):.3f} s over 10 nearby points")
-
+    # adjoint solves at the model's tolerance (BoundProblem.gradient outside an optimizer), then at the one
+    # the optimizers set (multistart.OPTIMIZER_ADJOINT_TOLERANCE); forward solves at the model's in both
+    for label, adjoint_tolerance in (("adjoint at the model's tolerance", None),
+                                     ("adjoint at the optimizers' tolerance", OPTIMIZER_ADJOINT_TOLERANCE)):
+        problem.reset()
+        problem.adjoint_tolerance = adjoint_tolerance
+        rng = np.random.default_rng(0)
+        x0 = v.to_unit(v.initial)
+        problem.gradient(problem.evaluate(v.from_unit(x0)), 1.0, coefs)  # the first (cold) evaluation
+        times, cpu_times, steps = [], [], []
+        for _ in range(10):  # nearby points, as an optimizer's line search visits them
+            x0 = np.clip(x0 + rng.normal(0, 0.01, x0.shape), 0.0, 1.0)
+            t, c = time.perf_counter(), time.process_time()
+            ev = problem.evaluate(v.from_unit(x0))
+            problem.gradient(ev, 1.0, coefs)
+            times.append(time.perf_counter() - t)
+            cpu_times.append(time.process_time() - c)
+            steps.append(ev.solution.info.iterations)
+        print(f"optimizer evaluation (objective + adjoint gradient, {v.size} variables, warm; {label}): "
+              f"median {np.median(times):.3f} s wall ({np.median(cpu_times):.3f} s CPU), "
+              f"max {max(times):.3f} s over 10 nearby points; forward GMRES steps {np.mean(steps):.1f} (3 channels)")
 
 if __name__ == "__main__":
     main()

@@ -40,7 +40,7 @@ from scipy.linalg import solve_triangular
 from .raycast import default_threads
 
 FLOAT64_COPY_MAX_NNZ = 40_000_000  # below this, keep a float64 copy of F for faster, exact matvecs
-RESTART = 24  # GMRES restart length (solves converge in ~10 steps per channel; restarts are rare)
+RESTART = 16  # GMRES restart length: solves converge in ~10 steps per channel (the basis: 3 × 17 vectors of n)
 SPAN_MEMORY = 64_000_000  # bytes per SolutionSpan (12 pairs up to ~110k active sides, fewer above)
 SPREAD_MAX_ROWS = 0.2  # Transport.spread reads only the non-zero rows of F below this fraction of them
 PARALLEL_MIN_NNZ = 200_000  # smaller products run in the calling thread (pool overhead ~ 50 µs)
