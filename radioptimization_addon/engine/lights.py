@@ -113,7 +113,7 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
         points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
-        normals[a:b] = elements.piece_normal[piece]
+        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b])
         if progress is not None:
             progress(b / n)
     return points, normals
@@ -132,9 +132,14 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     origin = points + side[..., None] * normals * eps
     v = light_pos[None, None, :] - origin
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    cast = side > 0 if front_only else np.ones(r.shape, dtype=bool)
-    blocked = np.ones(r.shape, dtype=bool)
-    blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0), threads)
+    if front_only:
+        cast = side > 0
+        blocked = np.ones(r.shape, dtype=bool)
+        blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0),
+                                        threads)
+    else:  # every sample casts: no masked copies of the rays
+        blocked = caster.occluded(origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3),
+                                  np.maximum(r - 2 * eps, 0).reshape(-1), threads).reshape(r.shape)
     # the geometric term of the point itself (not of the lifted origin): exact at the point
     v = light_pos[None, None, :] - points
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
