@@ -17,10 +17,10 @@ max ρ < 1, so it converges in tens of steps (the residual falls ~3× per step i
 A ``SolutionSpan`` keeps the last few solutions of one kind with their products (forward: R and F R;
 adjoint: w = ρ∘λ and Fᵀ w). The product of any combination of them is then known, so the combination
 with the least residual for a new reflectance and right-hand side costs no product; a forward solve
-only solves for the remainder. Each GMRES cycle ends with the product of its correction, which checks
-the true residual and is also the product the span (and the irradiance H + F R) needs: no solve makes
-a product of its own for them. During scripts/bench_optimize.py's optimization a forward solve takes
-about 3 products per channel instead of 8 (measured).
+only solves for the remainder. Each GMRES cycle gets the product of its correction from its steps' own
+products (kept for the purpose), and that is also the product the span (and the irradiance H + F R)
+needs: no solve makes a product of its own for them. During scripts/bench_optimize.py's optimization a
+forward solve takes about 3 products per channel instead of 8 (measured).
 
 The products with F and Fᵀ (nearly all of a solve's time) run on row blocks of equal non-zeros in a
 thread pool: scipy's sparse kernels release the GIL, and each row's sum is the same as in one product,
@@ -98,7 +98,7 @@ class SolutionSpan:
     y = R) or M = Fᵀ (adjoint: y = ρ ∘ λ). Both systems read (I − diag(ρ) M) y = c (forward c = b;
     adjoint c = ρ ∘ b, and λ = b + M y), so for any ρ the residual of a combination Σ α_j y_j is known
     without a product with F, and the least-residual combination is a small least-squares problem.
-    The products come free with each solve (each GMRES cycle ends with one)."""
+    The products come free with each solve (lockstep_gmres returns M y)."""
 
     def __init__(self, n: int, size: int = 12):
         # 9 arrays of n float64 per pair (y, M y and the fit's buffer, for 3 channels), within SPAN_MEMORY
@@ -178,11 +178,12 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     """Solve (I − diag(r_c) M) y_c = b_c for the columns c of (n, k) ``r`` and ``b`` at once: restarted
     GMRES, one Krylov space per column, all extended by one product M @ (n, k) per step (one pass over
     the matrix for all columns: ~2× the cost of a one-column product for three). A column stops when
-    its residual is within ``atol[c]``; each cycle ends with the product of its correction, so the true
-    residual is checked. ``recycled[c]``: earlier solutions of column c's system; each cycle starts from
-    the least-residual combination of them (their products are known: no product). Returns (y, M y,
-    steps summed over the columns, converged). Classical Gram–Schmidt, repeated when it cancels
-    (Kahan's criterion), as batched matrix products on reused buffers (``work``)."""
+    its residual is within ``atol[c]``. Each cycle's correction d gets M d from the steps' own products
+    (kept, so no product of its own), and the next cycle checks the residual b − (y − r ∘ M y).
+    ``recycled[c]``: earlier solutions of column c's system; each cycle starts from the least-residual
+    combination of them (their products are known: no product). Returns (y, M y, steps summed over the
+    columns, converged). Classical Gram–Schmidt, repeated when it cancels (Kahan's criterion), as
+    batched matrix products on reused buffers (``work``)."""
     n, k = b.shape
     work = work if work is not None else KrylovWork()
     recycled = recycled if recycled is not None else [None] * k
@@ -191,6 +192,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     steps = np.zeros(k, dtype=np.int64)
     V = work.get("basis", (k, restart + 1, n))  # the Krylov bases, one per column (rows)
     x, w, u = work.get("x", (n, k)), work.get("w", (k, n)), work.get("u", (k, 1, n))
+    MV = work.get("products", (restart, n, k))  # M v_j of each step: the correction's product without a new one
     while True:
         res = np.ascontiguousarray((b - (y - r * p)).T)  # (k, n)
         for c, space in enumerate(recycled):
@@ -212,6 +214,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
         for j in range(restart):
             np.copyto(x, V[:, j].T)
             mx = np.asarray(M @ x)
+            np.copyto(MV[j], mx)
             np.multiply(r, mx, out=mx)
             np.subtract(x, mx, out=mx)
             np.copyto(w, mx.T)  # A v_j, (k, n)
@@ -247,13 +250,14 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             np.multiply(w, (active / np.where(active, after, 1.0))[:, None], out=V[:, j + 1])
             if not active.any():
                 break
-        d = np.zeros((n, k))
+        z = np.zeros((restart, k))
         for c in range(k):
             m = int(used[c])
             if m:
-                d[:, c] = solve_triangular(H[c, :m, :m], g[c, :m]) @ V[c, :m]
-        y += d
-        p += np.asarray(M @ d)
+                z[:m, c] = solve_triangular(H[c, :m, :m], g[c, :m])
+                y[:, c] += z[:m, c] @ V[c, :m]
+        for j in range(int(used.max())):  # M y of the correction, from the steps' own products
+            p += MV[j] * z[j]
 
 
 @dataclass
