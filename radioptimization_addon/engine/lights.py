@@ -45,6 +45,13 @@ class SampleGeometry:
         """Mean over each side's S samples of weight · g -> (2N,) (weight: scalar or per sample)."""
         return np.bincount(self.side, weights=weight * self.g, minlength=self.sides) / self.samples
 
+    def direction64(self) -> np.ndarray:
+        """``direction`` in float64, kept after the first call (a spot re-evaluated at every optimizer
+        step converted it each time)."""
+        if getattr(self, "_direction64", None) is None:
+            self._direction64 = self.direction.astype(np.float64)
+        return self._direction64
+
 
 @dataclass
 class Source:
@@ -61,18 +68,28 @@ class Source:
     emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
+    _cosn_last: tuple | None = field(default=None, repr=False, compare=False)  # cosn_unit's last (key, result)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
     def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
-        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction``."""
-        c = np.clip(self.geometry.direction @ direction, 0.0, None)
-        intensity = (exponent + 1.0) / (2.0 * np.pi) * c**exponent
-        return self.geometry.per_side(intensity)
+        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction``. The last result is
+        kept: a design whose other variables moved (a finite-difference step, a power change) does not
+        evaluate this spot again. Read-only."""
+        key = (np.asarray(direction, dtype=np.float64).tobytes(), float(exponent))
+        if self._cosn_last is not None and self._cosn_last[0] == key:
+            return self._cosn_last[1]
+        c = np.maximum(self.geometry.direction64() @ direction, 0.0)
+        np.power(c, exponent, out=c)
+        c *= (exponent + 1.0) / (2.0 * np.pi)
+        unit = self.geometry.per_side(c)
+        unit.flags.writeable = False
+        self._cosn_last = (key, unit)
+        return unit
 
     def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray):
         """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn."""
         geo = self.geometry
-        d = geo.direction.astype(np.float64)
+        d = geo.direction64()
         c = d @ direction
         lit = c > 0
         d, c = d[lit], c[lit]
@@ -96,7 +113,7 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
         points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
-        normals[a:b] = elements.piece_normal[piece]
+        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b])
         if progress is not None:
             progress(b / n)
     return points, normals
@@ -115,9 +132,14 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     origin = points + side[..., None] * normals * eps
     v = light_pos[None, None, :] - origin
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    cast = side > 0 if front_only else np.ones(r.shape, dtype=bool)
-    blocked = np.ones(r.shape, dtype=bool)
-    blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0), threads)
+    if front_only:
+        cast = side > 0
+        blocked = np.ones(r.shape, dtype=bool)
+        blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0),
+                                        threads)
+    else:  # every sample casts: no masked copies of the rays
+        blocked = caster.occluded(origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3),
+                                  np.maximum(r - 2 * eps, 0).reshape(-1), threads).reshape(r.shape)
     # the geometric term of the point itself (not of the lifted origin): exact at the point
     v = light_pos[None, None, :] - points
     r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
@@ -475,10 +497,12 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
         reach = NEAR_RADII * float(emitter.tri_radius.max())
         box_gap = np.maximum(np.maximum(emitter.lo - p, p - emitter.hi), 0.0)
         cand = np.nonzero(np.einsum("qk,qk->q", box_gap, box_gap) < reach * reach)[0]  # near its bounding box
-        pairs = emitter.tree.query_ball_point(p[cand], reach, return_sorted=False) if len(cand) else []
-        counts = np.fromiter((len(x) for x in pairs), dtype=np.int64, count=len(pairs))
-        pi = np.repeat(cand, counts)
-        ti = np.concatenate([np.asarray(x, dtype=np.int64) for x in pairs]) if counts.sum() else np.zeros(0, np.int64)
+        # every (point, triangle centroid) pair within reach, as arrays (a list per point cost a Python
+        # loop over the points: ~10% of the direct-light stage on the living room), in (point, triangle) order
+        pairs = (cKDTree(p[cand]).sparse_distance_matrix(emitter.tree, reach, output_type="ndarray")
+                 if len(cand) else np.zeros(0, dtype=[("i", np.int64), ("j", np.int64), ("v", np.float64)]))
+        order = np.lexsort((pairs["j"], pairs["i"]))
+        pi, ti = cand[pairs["i"][order]], pairs["j"][order].astype(np.int64)
         keep = np.linalg.norm(p[pi] - emitter.centroid[ti], axis=1) < NEAR_RADII * emitter.tri_radius[ti]
         pi, ti = pi[keep], ti[keep]
     out = np.zeros((g, 2, 3))
