@@ -392,6 +392,45 @@ def test_a_power_subproblem_is_the_problem_at_a_held_shape():
     np.testing.assert_array_equal(problem.powers_of(x, sub), x[:1])
 
 
+def test_power_subproblems_share_their_sources_solves(count_calls):
+    """The column cache of method auto's hops: a power subproblem takes every source's solve that an
+    earlier one made at the same reflectances and shape (the lamp's, and the spot's once it is turned
+    back), solves only the rest, and its combined bases equal a full solve of the whole problem at
+    that design (the solver at 1e-12)."""
+    spot_at, down = np.array([1.5, 1.5, 2.4]), np.array([0.0, 0.0, -1.0])
+    scene = office([PointLight("Lamp", (0.4, 2.6, 2.3), 60.0)],
+                   [SpotLight("Spot", spot_at, down, flux=20.0, exponent=8.0)])
+    model = RadiosityModel(scene, Settings(max_element_size=0.5, rays_per_side=64, tolerance=1e-12))
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Spot", "variable": "power", "max": 100},
+            {"object": "Spot", "variable": "direction"}, {"object": "Spot", "variable": "exponent", "max": 50},
+            {"object": "Desk", "variable": "reflectance", "min": 0.1, "max": 0.9}]
+    terms = [{"term": "clear", "sense": "max"}, LEAST_POWER[0]]
+    problem = problem_of(model, free, terms, [DESK_GOAL])
+    v = problem.variables
+    z = np.array([0.4, 0.3, 0.5, 0.5, 0.5, 0.6])
+    turned, darker = z.copy(), z.copy()
+    turned[2:4] = (0.8, 0.35)
+    darker[5] = 0.2
+    cache = {}
+    solves = count_calls(model.transport, "solve")
+    problem.power_subproblem(v.from_unit(z), cache)
+    problem.power_subproblem(v.from_unit(turned), cache)
+    assert len(solves) == 3 and len(cache) == 3  # the lamp's solve taken from the first
+    x = v.from_unit(z)
+    x[:2] = (37.0, 55.0)  # other powers, the shape of the first
+    again = problem.power_subproblem(x, cache)
+    assert len(solves) == 3  # every column from the cache
+    problem.power_subproblem(v.from_unit(darker), cache)
+    assert len(solves) == 5  # another reflectance: both sources solved again
+    part = again.evaluate(problem.powers_of(x, again))
+    state = v.state(x)
+    whole = model.solve(state.strengths, state.reflectance, state.units, tolerance=1e-12)
+    np.testing.assert_allclose(part.solution.radiosity, whole.radiosity, rtol=1e-9, atol=1e-9 * whole.radiosity.max())
+    np.testing.assert_allclose(part.solution.irradiance, whole.irradiance, rtol=1e-9,
+                               atol=1e-9 * whole.irradiance.max())
+    assert part.objective == pytest.approx(problem.evaluate(x).objective, rel=1e-9)
+
+
 def test_power_only_problems_use_influence_factors(two_lamps, count_calls):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])

@@ -38,6 +38,7 @@ so one solve per source gives B(s) = Σ_k s_k B_k (and H, irradiance, R alike) w
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -533,6 +534,11 @@ class VariableSet:
         return out
 
 
+def _digest(values: np.ndarray) -> bytes:
+    """A key for an array's exact values (InfluenceFactors' shared columns)."""
+    return hashlib.blake2b(np.ascontiguousarray(values).view(np.uint8), digest_size=16).digest()
+
+
 class InfluenceFactors:
     """The paper's influence factors (§4.4): with reflectances and spot shapes fixed, radiosity is
     linear in the source strengths, so one solve per source gives, for any strengths s,
@@ -541,7 +547,13 @@ class InfluenceFactors:
 
     in O(N · sources) without a solve (live previews, power-only optimizations). Only the sources in
     ``sources`` (default: all) can change; the others are lumped into one extra solve at the strengths
-    given (default: the model's)."""
+    given (default: the model's).
+
+    ``column_cache``: a dict shared by influence factors of one model, which keeps each solve (a source's,
+    or the lumped ones') keyed by the reflectance and the direct light it solved for: the power
+    subproblems of method auto's aim scan (optimize/multistart.py) at K aims of each spot then solve
+    K times per spot, not once per combination of aims. A column taken from it is the array a solve
+    would give here (the solves start cold), so the result does not depend on what it holds."""
 
     def __init__(
         self,
@@ -550,8 +562,10 @@ class InfluenceFactors:
         units: list[np.ndarray] | None = None,
         sources: list[int] | None = None,
         strengths: np.ndarray | None = None,
+        column_cache: dict | None = None,
     ):
         self.model = model
+        cache = column_cache
         K = len(model.sources)
         self.sources = list(range(K)) if sources is None else [int(k) for k in sources]
         self.fixed_strengths = (
@@ -570,6 +584,7 @@ class InfluenceFactors:
         self._reflected = np.zeros((n_col, na, 3))
         self._irradiance = np.zeros((n_col, na, 3))
         iterations, worst, ok = 0, 0.0, True
+        rho_key = None if cache is None else _digest(rho)
         for c, group in enumerate(columns):
             lumped = bool(fixed) and c == n_col - 1  # the fixed sources at their own strengths
             for k in group:
@@ -578,9 +593,15 @@ class InfluenceFactors:
                 e = emission_per_strength(model, k)
                 if e is not None:
                     self._emission[c] += w * e
-            r, info = model.transport.solve(rho, rho * self._direct[c], chain_channels=True)
-            self._reflected[c] = r
-            self._irradiance[c] = self._direct[c] + info.product
+            key = None if cache is None else (rho_key, tuple(group), _digest(self._direct[c]))
+            if key is not None and key in cache:
+                self._reflected[c], self._irradiance[c], info = cache[key]
+            else:
+                r, info = model.transport.solve(rho, rho * self._direct[c], chain_channels=True)
+                self._reflected[c] = r
+                self._irradiance[c] = self._direct[c] + info.product
+                if key is not None:
+                    cache[key] = (self._reflected[c].copy(), self._irradiance[c].copy(), info)
             iterations += info.iterations
             worst = max(worst, info.residual)
             ok &= info.converged

@@ -97,9 +97,11 @@ class BoundProblem:
         goal_indices: Sequence[int] | None = None,
         include_emitters: bool = False,
         shape: LightingState | None = None,
+        column_cache: dict | None = None,
     ):
         """``shape``: a power-only problem at the reflectances and spot shapes of another design's lighting
-        state (``power_subproblem``), instead of the scene's."""
+        state (``power_subproblem``), instead of the scene's; ``column_cache``: its influence factors'
+        shared solves (variables.InfluenceFactors)."""
         if gradient not in GRADIENT_MODES:
             raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
         self.model = model
@@ -123,6 +125,7 @@ class BoundProblem:
         self.solve_seconds = 0.0
         self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()
         self._warm_adjoint: dict[str, SolutionSpan] = {}  # per kind of scalar (gradient's tag)
+        self.column_cache: dict = {}  # the power subproblems' shared solves (power_subproblem)
         self.reset()  # and: the forward solves' span, no last gradient
         self.adjoint_tolerance: float | None = None  # None: the model's (Settings.tolerance)
         if use_influence is None:
@@ -139,6 +142,7 @@ class BoundProblem:
                 units=self.variables.base_units if shape is None else shape.units,
                 sources=sorted({k for _, k in self.variables.power_variables}),
                 strengths=self.variables.base_strengths,
+                column_cache=column_cache,
             )
             self.solve_seconds += time.perf_counter() - t0
         start = self.evaluate(self.variables.initial)
@@ -152,18 +156,22 @@ class BoundProblem:
         state = dict(self.__dict__)
         state["_cache"] = OrderedDict()
         state["_last_gradient"] = None
+        state["column_cache"] = {}
         return state
 
-    def power_subproblem(self, x: np.ndarray) -> BoundProblem:
+    def power_subproblem(self, x: np.ndarray, column_cache: dict | None = None) -> BoundProblem:
         """The problem over this one's free powers alone, every other variable held at design ``x``'s
         values (reflectances, spot directions and exponents): radiosity is then linear in the powers, so
-        its evaluations are influence factors, without a solve (multistart.py's shape scan). Its
-        designs are this problem's ``x`` with the powers replaced (``with_powers``). Not for problems
-        with work planes (their points' direct light follows the scene's spot shapes)."""
+        its evaluations are influence factors, without a solve (multistart.py's hops and aim scan). Its
+        designs are this problem's ``x`` with the powers replaced (``with_powers``). ``column_cache``:
+        a dict kept across subproblems, so that a source's solve at a reflectance and shape it had in an
+        earlier subproblem is reused (variables.InfluenceFactors). Not for problems with work planes
+        (their points' direct light follows the scene's spot shapes)."""
         if self.planes:
             raise ValueError("a power subproblem with work planes")
         free = [f for f in self.free if f.variable == "power"]
-        return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x))
+        return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x),
+                            column_cache=column_cache)
 
     def powers_of(self, x: np.ndarray, sub: BoundProblem) -> np.ndarray:
         """A power subproblem's design: design ``x``'s free powers in ``sub``'s variable order."""

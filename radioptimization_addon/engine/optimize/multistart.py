@@ -81,6 +81,8 @@ SWITCH_OFF = 0.01
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
+# Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
+COLUMN_CACHE_BYTES = 512 * 2**20
 
 
 @dataclass
@@ -186,12 +188,22 @@ def processes_available() -> bool:
     return os.path.basename(sys.executable or "").lower().startswith("python")
 
 
+def _trim_columns(cache: dict):
+    """Drop the oldest of a column cache's solves past COLUMN_CACHE_BYTES."""
+    size = sum(r.nbytes + h.nbytes for r, h, _ in cache.values())
+    while cache and size > COLUMN_CACHE_BYTES:
+        r, h, _ = cache.pop(next(iter(cache)))
+        size -= r.nbytes + h.nbytes
+
+
 def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=None, t_start=None,
                 iteration0=0) -> _Outcome:
     """A hop (method "scan"): the powers optimized (lbfgsb) with every other variable held at z0's values,
-    on the power subproblem (influence factors, no solve per evaluation); the outcome on the problem."""
+    on the power subproblem (influence factors, no solve per evaluation; the sources' solves shared
+    with earlier hops through the problem's column cache); the outcome on the problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
-    sub = problem.power_subproblem(x0)
+    sub = problem.power_subproblem(x0, problem.column_cache)
+    _trim_columns(problem.column_cache)
     zs = sub.variables.to_unit(problem.powers_of(x0, sub))
     try:
         o = _run_start(sub, index, "lbfgsb", zs, max_iterations, True, penalty_weight, callback, t_start,
@@ -404,6 +416,7 @@ def optimize(
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
                 cancelled = starts.run(stage, outcomes)
+    problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
     best = min(outcomes, key=lambda o: (o.rank, o.index))
@@ -417,7 +430,11 @@ def optimize(
     unmet = [
         g.miss(val) for g, val, r in zip(problem.goals, ev.goal_exact, goals, strict=True) if not r.satisfied
     ]
-    best_method = best.method if best.index not in origin else f"{best.method} from start {origin[best.index]}"
+    by_index = {o.index: o for o in outcomes}
+    best_method = best.method
+    if best.index in origin:
+        came_from = by_index[origin[best.index]]
+        best_method = f"{best.method} from start {came_from.index} ({came_from.method})"
     if n_planned > 1 and not cancelled:
         reason = f"start {best.index} ({best_method}) of {n_planned}: {reason}"
     if unmet and not cancelled:
