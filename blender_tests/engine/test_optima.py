@@ -363,6 +363,12 @@ def test_the_default_hops_from_the_worse_basin_to_the_better_one():
     lux = illuminance_lx(model.element_values(found.solution.irradiance))
     assert lux[near_top].max() > 10 * lux[model.elements.object_mask(["Far"])].max()
     assert spot[1] < -0.2  # turned towards Near (−y)
+    # the hops' shared solves (each process its own column cache) do not depend on the processes
+    design = parse_sections(free, LEAST_POWER, [goal], optimizer={"workers": 2})
+    pooled = optimize(build_problem(model, design), options=design.optimizer)
+    assert pooled.workers == 2
+    np.testing.assert_array_equal(pooled.x, found.x)
+    assert pooled.start_objectives == found.start_objectives and pooled.kept_start == found.kept_start
 
 
 def test_a_power_subproblem_is_the_problem_at_a_held_shape():
