@@ -22,7 +22,8 @@ evaluation, cold warm-starts), so a start's result does not depend on which proc
    (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
    on at the level of the brightest if off. At every hop the powers are solved again with the other
    variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
-   evaluation; lbfgsb with the goals). A hop that beats the best starts the next round
+   evaluation; lbfgsb with the goals; each source's solve kept in the problem's column cache, so a hop
+   that turns one spot solves that spot's influence alone). A hop that beats the best starts the next round
    (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
    is aimed at, which lamps stay on.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
