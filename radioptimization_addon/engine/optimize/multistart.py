@@ -11,7 +11,8 @@ Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's
 points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
 
 Method ``auto`` (the default) searches in three stages, each start from a reset problem (no cached
-evaluation, cold warm-starts), so a start's result does not depend on which process ran it:
+evaluation, cold warm-starts; the hops' column cache keeps only solves that start cold, the same bits
+in any process), so a start's result does not depend on which process ran it:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
    stiff penalty) from the scene's values, further starts alternating from the random points. Each
