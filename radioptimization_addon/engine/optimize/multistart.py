@@ -21,12 +21,15 @@ in any process), so a start's result does not depend on which process ran it:
    they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end, 0.231 crossed).
 2. hops from the best design so far (``hop_plan``): each free spot direction turned by ±0.2 in u or v
    (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
-   on at the level of the brightest if off. At every hop the powers are solved again with the other
-   variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
-   evaluation; lbfgsb with the goals; each source's solve kept in the problem's column cache, so a hop
-   that turns one spot solves that spot's influence alone). A hop that beats the best starts the next round
+   on at the level of the brightest if off, and each free reflectance sent to the far end of its range
+   (measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
+   from +0.073 to −0.199, a step no gradient of the starts took). At every hop the powers are solved
+   again with the other variables held (``BoundProblem.power_subproblem``: influence factors, no
+   radiosity solve per evaluation; lbfgsb with the goals; each source's solve kept in the problem's
+   column cache, so a hop that turns one spot solves that spot's influence alone). A hop that beats
+   the best starts the next round
    (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
-   is aimed at, which lamps stay on.
+   is aimed at, which lamps stay on, which wall is light or dark.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
    by lbfgsb (at most ``POLISH_ITERATIONS`` iterations).
 
@@ -153,8 +156,10 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
 
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
     """Method auto's hops from a design (module docstring): every free spot direction turned by each of
-    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), and every free power switched
-    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest."""
+    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
+    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
+    every free reflectance sent to the far end of its range (the lower bound from the upper half, else
+    the upper bound)."""
     power = np.array([label == "power" for _, label in names], dtype=bool)
     out = []
     for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
@@ -167,6 +172,10 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
     for i in np.nonzero(power)[0]:
         z = z_best.copy()
         z[i] = 0.0 if z_best[i] > SWITCH_OFF else level
+        out.append(z)
+    for i in (i for i, (_, label) in enumerate(names) if label == "reflectance"):
+        z = z_best.copy()
+        z[i] = 0.0 if z_best[i] > 0.5 else 1.0
         out.append(z)
     return out
 
