@@ -11,7 +11,8 @@ Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's
 points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
 
 Method ``auto`` (the default) searches in three stages, each start from a reset problem (no cached
-evaluation, cold warm-starts), so a start's result does not depend on which process ran it:
+evaluation, cold warm-starts; the hops' column cache keeps only solves that start cold, the same bits
+in any process), so a start's result does not depend on which process ran it:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
    stiff penalty) from the scene's values, further starts alternating from the random points. Each
@@ -20,11 +21,15 @@ evaluation, cold warm-starts), so a start's result does not depend on which proc
    they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end, 0.231 crossed).
 2. hops from the best design so far (``hop_plan``): each free spot direction turned by ±0.2 in u or v
    (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
-   on at the level of the brightest if off. At every hop the powers are solved again with the other
-   variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
-   evaluation; lbfgsb with the goals). A hop that beats the best starts the next round
+   on at the level of the brightest if off, and each free reflectance sent to the far end of its range
+   (measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
+   from +0.073 to −0.199, a step no gradient of the starts took). At every hop the powers are solved
+   again with the other variables held (``BoundProblem.power_subproblem``: influence factors, no
+   radiosity solve per evaluation; lbfgsb with the goals; each source's solve kept in the problem's
+   column cache, so a hop that turns one spot solves that spot's influence alone). A hop that beats
+   the best starts the next round
    (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
-   is aimed at, which lamps stay on.
+   is aimed at, which lamps stay on, which wall is light or dark.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
    by lbfgsb (at most ``POLISH_ITERATIONS`` iterations).
 
@@ -81,6 +86,8 @@ SWITCH_OFF = 0.01
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
+# Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
+COLUMN_CACHE_BYTES = 512 * 2**20
 
 
 @dataclass
@@ -149,8 +156,10 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
 
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
     """Method auto's hops from a design (module docstring): every free spot direction turned by each of
-    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), and every free power switched
-    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest."""
+    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
+    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
+    every free reflectance sent to the far end of its range (the lower bound from the upper half, else
+    the upper bound)."""
     power = np.array([label == "power" for _, label in names], dtype=bool)
     out = []
     for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
@@ -163,6 +172,10 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
     for i in np.nonzero(power)[0]:
         z = z_best.copy()
         z[i] = 0.0 if z_best[i] > SWITCH_OFF else level
+        out.append(z)
+    for i in (i for i, (_, label) in enumerate(names) if label == "reflectance"):
+        z = z_best.copy()
+        z[i] = 0.0 if z_best[i] > 0.5 else 1.0
         out.append(z)
     return out
 
@@ -186,12 +199,22 @@ def processes_available() -> bool:
     return os.path.basename(sys.executable or "").lower().startswith("python")
 
 
+def _trim_columns(cache: dict):
+    """Drop the oldest of a column cache's solves past COLUMN_CACHE_BYTES."""
+    size = sum(r.nbytes + h.nbytes for r, h, _ in cache.values())
+    while cache and size > COLUMN_CACHE_BYTES:
+        r, h, _ = cache.pop(next(iter(cache)))
+        size -= r.nbytes + h.nbytes
+
+
 def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=None, t_start=None,
                 iteration0=0) -> _Outcome:
     """A hop (method "scan"): the powers optimized (lbfgsb) with every other variable held at z0's values,
-    on the power subproblem (influence factors, no solve per evaluation); the outcome on the problem."""
+    on the power subproblem (influence factors, no solve per evaluation; the sources' solves shared
+    with earlier hops through the problem's column cache); the outcome on the problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
-    sub = problem.power_subproblem(x0)
+    sub = problem.power_subproblem(x0, problem.column_cache)
+    _trim_columns(problem.column_cache)
     zs = sub.variables.to_unit(problem.powers_of(x0, sub))
     try:
         o = _run_start(sub, index, "lbfgsb", zs, max_iterations, True, penalty_weight, callback, t_start,
@@ -404,6 +427,7 @@ def optimize(
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
                 cancelled = starts.run(stage, outcomes)
+    problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
     best = min(outcomes, key=lambda o: (o.rank, o.index))
@@ -417,7 +441,11 @@ def optimize(
     unmet = [
         g.miss(val) for g, val, r in zip(problem.goals, ev.goal_exact, goals, strict=True) if not r.satisfied
     ]
-    best_method = best.method if best.index not in origin else f"{best.method} from start {origin[best.index]}"
+    by_index = {o.index: o for o in outcomes}
+    best_method = best.method
+    if best.index in origin:
+        came_from = by_index[origin[best.index]]
+        best_method = f"{best.method} from start {came_from.index} ({came_from.method})"
     if n_planned > 1 and not cancelled:
         reason = f"start {best.index} ({best_method}) of {n_planned}: {reason}"
     if unmet and not cancelled:
