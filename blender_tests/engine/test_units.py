@@ -153,7 +153,9 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
                       on_iteration=lambda i: fractions.append(
                           p.iteration(i.iteration, i.objective, i.worst_violation).fraction))
     fractions.append(p.finish().fraction)
-    assert study.result.iterations >= 5
+    # the winner may be a hop whose powers were already optimal (0 iterations of its own); the run's starts
+    # together iterate
+    assert study.result.total_iterations >= 5
     assert np.all(np.diff(fractions) >= 0) and fractions[-1] == 1.0
     assert len(set(fractions)) >= 5  # it moves during the run, not only at the end
     # L-BFGS-B stops abruptly (its relative reduction test), so the last step to done stays large, but the
