@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import light_units
-from .meshing import Elements, sample_elements
+from .meshing import Elements, sample_elements, sum_rows
 from .photometry import luminance
 from .raycast import RayCaster
 from .sampling import stratified_unit_square
@@ -516,8 +516,7 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
         factor = polygon_factor_pairs(p[pi], sign * nrm[pi], emitter.tris[ti], PLANE_TOLERANCE * eps)
         if emitter.one_sided:
             factor *= np.einsum("qk,qk->q", p[pi] - emitter.tris[ti, 0], emitter.normals[ti]) > 0
-        unoccluded = np.stack([np.bincount(pi, factor * emitter.radiance[ti, c], minlength=len(p))
-                               for c in range(3)], axis=1).reshape(g, na, 3).mean(axis=1)
+        unoccluded = sum_rows(pi, factor[:, None] * emitter.radiance[ti], len(p)).reshape(g, na, 3).mean(axis=1)
         # near triangles' visible fraction, from the samples that fell on them
         wn = ws * lum * near_pair
         ratio = np.divide((wn * visible).sum(1), wn.sum(1), out=np.ones(g), where=wn.sum(1) > 0)

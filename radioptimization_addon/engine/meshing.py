@@ -195,6 +195,12 @@ def packed_rows(key: np.ndarray) -> np.ndarray:
     return packed
 
 
+def sum_rows(index: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """(count, C): the rows of ``values`` (M, C) summed by ``index`` (M,), one bincount per column
+    (np.add.at does the same ~10× slower)."""
+    return np.stack([np.bincount(index, values[:, c], minlength=count) for c in range(values.shape[1])], axis=1)
+
+
 def normal_bins(normal: np.ndarray) -> np.ndarray:
     """Cube-map direction bin (0..24) of unit normals: dominant axis and sign, then NORMAL_BINS² cells
     of the other two components on that face."""
@@ -330,12 +336,12 @@ def build_elements(scene: Scene, max_element_size: float, progress=None, refine=
     first = piece_start[:-1]
     area = np.bincount(piece_element, piece_area, minlength=n)
     weighted = piece_normal * piece_area[:, None]
-    normal = np.stack([np.bincount(piece_element, weighted[:, c], minlength=n) for c in range(3)], axis=1)
+    normal = sum_rows(piece_element, weighted, n)
     length = np.linalg.norm(normal, axis=1)
     normal = np.where(length[:, None] > 1e-12 * area[:, None], normal, piece_normal[first])
     normal /= np.linalg.norm(normal, axis=1)[:, None]
     centre = piece_tri.mean(axis=1) * piece_area[:, None]
-    centroid = np.stack([np.bincount(piece_element, centre[:, c], minlength=n) for c in range(3)], 1) / area[:, None]
+    centroid = sum_rows(piece_element, centre, n) / area[:, None]
     if progress is not None:
         progress(0.97)
     source = cat["source"]
@@ -377,8 +383,7 @@ def _piece_area_mean(scene: Scene, piece_object: np.ndarray, source: np.ndarray,
     for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(source)], strict=True):
         value[lo:hi] = scene.meshes[piece_object[lo]].reflectance[source[lo:hi]]
     weighted = value * piece_area[:, None]
-    total = np.stack([np.bincount(piece_element, weighted[:, c], minlength=len(area)) for c in range(3)], 1)
-    return total / area[:, None]
+    return sum_rows(piece_element, weighted, len(area)) / area[:, None]
 
 
 def estimate_light_mesh(scene: Scene, max_element_size: float, progress=None) -> tuple[int, int]:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .meshing import region_levels, sample_elements
+from .meshing import region_levels, sample_elements, sum_rows
 from .photometry import luminance
 from .sampling import stratified_unit_square
 
@@ -93,8 +93,7 @@ def object_means(model, solution) -> np.ndarray:
     objects = len(el.object_names)
     irradiance = model.element_values(solution.irradiance)
     area = np.bincount(el.object_id, el.area, minlength=objects)
-    mean = np.stack([np.bincount(el.object_id, el.area * irradiance[:, c], minlength=objects) for c in range(3)], 1)
-    mean = mean.max(axis=1) / np.maximum(area, 1e-300)
+    mean = sum_rows(el.object_id, el.area[:, None] * irradiance, objects).max(axis=1) / np.maximum(area, 1e-300)
     return np.maximum(mean, DARK_SHARE * float(np.sum(mean * area)) / max(float(area.sum()), 1e-300))
 
 

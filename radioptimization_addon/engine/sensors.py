@@ -40,7 +40,7 @@ from .lights import (
     polygon_factor_pairs,
     sources_at_points,
 )
-from .meshing import packed_rows
+from .meshing import packed_rows, sum_rows
 from .photometry import luminance
 from .sampling import stratified_unit_square
 
@@ -135,9 +135,7 @@ def sensor_gradient(model, sensors: SensorLight, solution, g: np.ndarray, streng
     for k, src in enumerate(model.sources):
         d_strength[k] += float(np.sum(w * src.unit[model.active]))
     d_side = lam * solution.irradiance
-    d_rho = np.zeros((el.count, 3))
-    np.add.at(d_rho, model.side_element, d_side)
-    return d_strength, d_rho
+    return d_strength, sum_rows(model.side_element, d_side, el.count)
 
 
 CORNER_INSET = 1e-3  # corners are read this fraction of the way towards their triangle's centre
@@ -434,11 +432,6 @@ def _source_units(model, points, normals, vis: int, seed: int, emitters: dict[in
             yield k, src, h[:, 0]
 
 
-def _sum_rows(index: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
-    """(count, 3): the rows of ``values`` (M, 3) summed by ``index`` (M,) (np.add.at, ~10× faster)."""
-    return np.stack([np.bincount(index, values[:, c], minlength=count) for c in range(3)], axis=1)
-
-
 def shared_sensors(m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One sensor per vertex and smooth normal group of a MeshObject's valid corners: corners whose
     triangle normal lies within 20° of their vertex's area-weighted mean normal share the vertex's sensor
@@ -454,7 +447,7 @@ def shared_sensors(m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     t = np.repeat(good, 3)
     tn = cross[t] / norm[t, None]
     vert = m.corner_vertex[corners]
-    mean = _sum_rows(vert, cross[t], len(m.vertices))  # area-weighted
+    mean = sum_rows(vert, cross[t], len(m.vertices))  # area-weighted
     mlen = np.linalg.norm(mean, axis=1)
     mean = np.divide(mean, mlen[:, None], out=np.zeros_like(mean), where=mlen[:, None] > 0)
     shared = np.einsum("ck,ck->c", tn, mean[vert]) >= SHARED_NORMAL_COS
@@ -463,7 +456,7 @@ def shared_sensors(m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     _, first, sensor = np.unique(packed_rows(key), return_index=True, return_inverse=True)
     sensor = np.asarray(sensor).reshape(-1)
     normals = np.where(shared[first, None], mean[vert[first]], tn[first])
-    centre = _sum_rows(sensor, tri[t].mean(axis=1), len(first))
+    centre = sum_rows(sensor, tri[t].mean(axis=1), len(first))
     centre /= np.bincount(sensor, minlength=len(first))[:, None]
     pos = m.vertices[vert[first]]
     return pos + CORNER_INSET * (centre - pos), normals, corners, sensor, t
