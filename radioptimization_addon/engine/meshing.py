@@ -195,6 +195,15 @@ def packed_rows(key: np.ndarray) -> np.ndarray:
     return packed
 
 
+def object_runs(object_id: np.ndarray) -> list[tuple[int, int, int]]:
+    """(object, lo, hi) of each run of equal values in ``object_id``, which comes sorted by object (the
+    light mesh's elements and pieces do): rows lo:hi are that object's."""
+    n = len(object_id)
+    bounds = np.flatnonzero(np.diff(object_id)) + 1
+    return [(int(object_id[lo]), int(lo), int(hi)) for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n], strict=True)
+            if hi > lo]
+
+
 def sum_rows(index: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
     """(count, C): the rows of ``values`` (M, C) summed by ``index`` (M,), one bincount per column
     (np.add.at does the same ~10× slower)."""
@@ -379,9 +388,8 @@ def _piece_area_mean(scene: Scene, piece_object: np.ndarray, source: np.ndarray,
     """Per element (N, 3): the area-weighted mean reflectance of its pieces' source triangles (a textured
     material's triangles differ; elsewhere it is the uniform value of the element's material)."""
     value = np.zeros((len(source), 3))
-    bounds = np.flatnonzero(np.diff(piece_object)) + 1  # the pieces come sorted by object
-    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(source)], strict=True):
-        value[lo:hi] = scene.meshes[piece_object[lo]].reflectance[source[lo:hi]]
+    for oid, lo, hi in object_runs(piece_object):
+        value[lo:hi] = scene.meshes[oid].reflectance[source[lo:hi]]
     weighted = value * piece_area[:, None]
     return sum_rows(piece_element, weighted, len(area)) / area[:, None]
 

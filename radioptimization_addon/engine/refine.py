@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .meshing import region_levels, sample_elements, sum_rows
+from .meshing import object_runs, region_levels, sample_elements, sum_rows
 from .photometry import luminance
 from .sampling import stratified_unit_square
 
@@ -113,9 +113,8 @@ def light_mesh_errors(model, means: np.ndarray, progress=None, known: dict | Non
     known = {} if known is None else known
     error = np.zeros(n)
     probe = np.ones(n, dtype=bool)
-    bounds = np.flatnonzero(np.diff(el.object_id)) + 1  # elements come sorted by object
-    slices = {int(el.object_id[lo]): (lo, hi) for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, n], strict=True)}
-    for oid, (lo, hi) in slices.items():
+    runs = object_runs(el.object_id)
+    for oid, lo, hi in runs:
         regions = model.refinement_regions.get(oid)
         if oid in known and known[oid][0] is regions and len(known[oid][1]) == hi - lo:
             error[lo:hi], probe[lo:hi] = known[oid][1], False
@@ -131,7 +130,7 @@ def light_mesh_errors(model, means: np.ndarray, progress=None, known: dict | Non
     direct = direct_at_points(model, points.reshape(-1, 3), normals.reshape(-1, 3),
                               progress=progress).reshape(len(todo), k, 3)
     error[todo] = interpolation_errors(direct, np.broadcast_to(value[:, None, :], direct.shape))[0]
-    for oid, (lo, hi) in slices.items():
+    for oid, lo, hi in runs:
         known[oid] = (model.refinement_regions.get(oid), error[lo:hi].copy())
     objects = len(el.object_names)
     area = np.bincount(el.object_id, el.area, minlength=objects)
@@ -152,8 +151,7 @@ def refinement_regions(model, errors, bound: float, previous: dict) -> dict | No
         on = np.nonzero(el.object_id == oid)[0]
         level[on] = region_levels(el.centroid[on], regions)
     marked = np.zeros(el.count, dtype=bool)
-    bounds = np.flatnonzero(np.diff(el.object_id)) + 1  # elements come sorted by object
-    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, el.count], strict=True):
+    for _, lo, hi in object_runs(el.object_id):
         split = split_selection(error[lo:hi], el.area[lo:hi], float(mean[lo]), bound, level[lo:hi] < REFINE_ROUNDS,
                                 reach_bound=True)
         if split is not None:
