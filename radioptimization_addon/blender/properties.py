@@ -361,7 +361,7 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
         soft_max=0.1, precision=3, step=0.1,
         description="Light-mesh refinement (0: off): where the elements miss the light evaluated at points on "
                     "them by more than this fraction of their object's mean (shadow and spot edges), they are "
-                    "meshed again at half size and solved again, up to 3 rounds",
+                    "meshed again at half size, up to 3 rounds; the finest light mesh is solved",
     )
     # Bake (design.md "Bakes")
     bake_mesh: EnumProperty(

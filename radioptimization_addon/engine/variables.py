@@ -551,8 +551,8 @@ class InfluenceFactors:
 
     ``column_cache``: a dict shared by influence factors of one model, which keeps each solve (a source's,
     or the lumped ones') keyed by the reflectance and the direct light it solved for: the power
-    subproblems of method auto's aim scan (optimize/multistart.py) at K aims of each spot then solve
-    K times per spot, not once per combination of aims. A column taken from it is the array a solve
+    subproblems of method auto's hops (optimize/multistart.py) then solve only the sources a hop
+    changed (a hop that turns one spot: that spot's column). A column taken from it is the array a solve
     would give here (the solves start cold), so the result does not depend on what it holds."""
 
     def __init__(
@@ -565,7 +565,6 @@ class InfluenceFactors:
         column_cache: dict | None = None,
     ):
         self.model = model
-        cache = column_cache
         K = len(model.sources)
         self.sources = list(range(K)) if sources is None else [int(k) for k in sources]
         self.fixed_strengths = (
@@ -584,7 +583,7 @@ class InfluenceFactors:
         self._reflected = np.zeros((n_col, na, 3))
         self._irradiance = np.zeros((n_col, na, 3))
         iterations, worst, ok = 0, 0.0, True
-        rho_key = None if cache is None else _digest(rho)
+        rho_key = None if column_cache is None else _digest(rho)
         for c, group in enumerate(columns):
             lumped = bool(fixed) and c == n_col - 1  # the fixed sources at their own strengths
             for k in group:
@@ -593,15 +592,15 @@ class InfluenceFactors:
                 e = emission_per_strength(model, k)
                 if e is not None:
                     self._emission[c] += w * e
-            key = None if cache is None else (rho_key, tuple(group), _digest(self._direct[c]))
-            if key is not None and key in cache:
-                self._reflected[c], self._irradiance[c], info = cache[key]
+            key = None if column_cache is None else (rho_key, tuple(group), _digest(self._direct[c]))
+            if key is not None and key in column_cache:
+                self._reflected[c], self._irradiance[c], info = column_cache[key]
             else:
                 r, info = model.transport.solve(rho, rho * self._direct[c], chain_channels=True)
                 self._reflected[c] = r
                 self._irradiance[c] = self._direct[c] + info.product
                 if key is not None:
-                    cache[key] = (self._reflected[c].copy(), self._irradiance[c].copy(), info)
+                    column_cache[key] = (self._reflected[c].copy(), self._irradiance[c].copy(), info)
             iterations += info.iterations
             worst = max(worst, info.residual)
             ok &= info.converged

@@ -162,7 +162,7 @@ class BoundProblem:
     def power_subproblem(self, x: np.ndarray, column_cache: dict | None = None) -> BoundProblem:
         """The problem over this one's free powers alone, every other variable held at design ``x``'s
         values (reflectances, spot directions and exponents): radiosity is then linear in the powers, so
-        its evaluations are influence factors, without a solve (multistart.py's hops and aim scan). Its
+        its evaluations are influence factors, without a solve (multistart.py's hops). Its
         designs are this problem's ``x`` with the powers replaced (``with_powers``). ``column_cache``:
         a dict kept across subproblems, so that a source's solve at a reflectance and shape it had in an
         earlier subproblem is reused (variables.InfluenceFactors). Not for problems with work planes
