@@ -74,9 +74,11 @@ from .evaluation import BoundProblem
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
-# Adjoint solves inside the optimizers stop at this relative residual: a gradient 0.1% off still points
-# downhill, and L-BFGS-B's tests are on f (measured on scripts/bench_optimize.py: an optimum as good, half
-# the adjoint's GMRES steps). BoundProblem.gradient outside an optimizer solves at the model's.
+# Adjoint solves inside the optimizers stop at this relative residual, and L-BFGS-B's tests are on f
+# (measured on scripts/bench_optimize.py: an optimum as good, half the adjoint's GMRES steps). The
+# gradient is then not 0.1% off everywhere: on the conference room from a cold start its error was
+# 1.3–4.7% of the largest component, and a small component may change sign; 1e-6 did not make the seeds
+# agree better (README, Known limits). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # Method auto (module docstring): the turns of a spot's (u, v) in a hop, the level (normalized) above
 # which a power counts as on, the distance (max over normalized coordinates) below which two designs
