@@ -42,8 +42,16 @@ from .raycast import default_threads
 FLOAT64_COPY_MAX_NNZ = 40_000_000  # below this, keep a float64 copy of F for faster, exact matvecs
 RESTART = 16  # GMRES restart length: solves converge in ~10 steps per channel (the basis: 3 × 17 vectors of n)
 SPAN_MEMORY = 64_000_000  # bytes per SolutionSpan (12 pairs up to ~110k active sides, fewer above)
+# SolutionSpan: a fit whose reflectance changed on at most this share of the rows updates the previous
+# fit's state there (else it is made whole), and is made whole after SPAN_GRAM_REFRESH such updates
+SPAN_PARTIAL_ROWS = 0.25
+SPAN_GRAM_REFRESH = 32
 SPREAD_MAX_ROWS = 0.2  # Transport.spread reads only the non-zero rows of F below this fraction of them
 PARALLEL_MIN_NNZ = 200_000  # smaller products run in the calling thread (pool overhead ~ 50 µs)
+# lockstep_gmres: a Gram–Schmidt pass repeats when the basis's estimated loss of orthogonality would pass
+# this (one pass's own error is ~ROUNDING, times ‖w‖/‖w⊥‖ for the new vector)
+ORTHOGONALITY_LOSS = 1e-8
+ROUNDING = 1e-14
 
 
 class RowBlocks:
@@ -107,10 +115,19 @@ class SolutionSpan:
         self.my = np.zeros((3, self.size, n))
         self.count = np.zeros(3, dtype=int)  # pairs added per channel (the newest at (count − 1) % size)
         self._ay = np.empty((3, self.size, n))  # y_j − ρ ∘ M y_j (allocating it per fit took half the fit)
+        # The fit's state per channel, kept between fits: the ρ that _ay's rows were made with, which
+        # rows are made (a pair added since is not), their Gram matrix ay ayᵀ and the fits since it was
+        # last made whole. Between an optimizer's evaluations ρ changes only on the free reflectors'
+        # sides: only those columns of ay, and the Gram matrix by their share, are made again.
+        self._rho: list[np.ndarray | None] = [None] * 3
+        self._made = np.zeros((3, self.size), dtype=bool)
+        self._gram = np.zeros((3, self.size, self.size))
+        self._updates = np.zeros(3, dtype=int)
 
     def add(self, c: int, y: np.ndarray, my: np.ndarray):
         k = self.count[c] % self.size
         self.y[c, k], self.my[c, k] = y, my
+        self._made[c, k] = False
         self.count[c] += 1
 
     def recycled(self, c: int, rho: np.ndarray) -> Recycled | None:
@@ -118,10 +135,32 @@ class SolutionSpan:
         m = min(int(self.count[c]), self.size)
         if m == 0:
             return None
-        y, my, ay = self.y[c, :m], self.my[c, :m], self._ay[c, :m]
-        np.multiply(my, rho, out=ay)
-        np.subtract(y, ay, out=ay)
-        return Recycled(ay, np.linalg.pinv(ay @ ay.T, rcond=1e-12, hermitian=True), y, my)
+        y, my, ay, gram = self.y[c, :m], self.my[c, :m], self._ay[c, :m], self._gram[c]
+        made = self._made[c, :m]
+        changed = None if self._rho[c] is None else np.flatnonzero(rho != self._rho[c])
+        if (changed is None or len(changed) > SPAN_PARTIAL_ROWS * len(rho) or not made.any()
+                or self._updates[c] >= SPAN_GRAM_REFRESH):
+            np.multiply(my, rho, out=ay)
+            np.subtract(y, ay, out=ay)
+            gram[:m, :m] = ay @ ay.T
+            self._updates[c] = 0
+        else:
+            old = np.flatnonzero(made)
+            if len(changed):  # the made rows: their changed columns, and the Gram matrix by the difference
+                rows = np.ix_(old, changed)
+                before, after = ay[rows], y[rows] - rho[changed] * my[rows]
+                gram[np.ix_(old, old)] += after @ after.T - before @ before.T
+                ay[rows] = after
+            new = np.flatnonzero(~made)
+            if len(new):  # pairs added since: made whole, with their rows of the Gram matrix
+                ay[new] = y[new] - rho * my[new]
+                cross = ay[new] @ ay.T
+                gram[new, :m] = cross
+                gram[:m, new] = cross.T
+            self._updates[c] += 1
+        self._rho[c] = np.array(rho, dtype=np.float64)
+        self._made[c, :m] = True
+        return Recycled(ay, np.linalg.pinv(gram[:m, :m], rcond=1e-12, hermitian=True), y, my)
 
     def fit(self, c: int, rho: np.ndarray, target: np.ndarray):
         """α minimizing ||target − Σ_j α_j (y_j − ρ ∘ M y_j)||, with Σ α_j y_j, Σ α_j M y_j and the
@@ -180,56 +219,75 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     the matrix for all columns: ~2× the cost of a one-column product for three). A column stops when
     its residual is within ``atol[c]``. Each cycle's correction d gets M d from the steps' own products
     (kept, so no product of its own), and the next cycle checks the residual b − (y − r ∘ M y).
-    ``recycled[c]``: earlier solutions of column c's system; each cycle starts from the least-residual
-    combination of them (their products are known: no product). Returns (y, M y, steps summed over the
-    columns, converged). Classical Gram–Schmidt, repeated when it cancels (Kahan's criterion), as
-    batched matrix products on reused buffers (``work``)."""
+    ``recycled[c]``: earlier solutions of column c's system; each cycle that has not converged starts
+    from the least-residual combination of them (their products are known: no product). Returns (y,
+    M y, steps summed over the columns, converged). Inside, the columns are rows (k, n), so every update
+    is contiguous; only the product's input and output are (n, k). Classical Gram–Schmidt as batched
+    matrix products on reused buffers (``work``), repeated only when the basis's estimated loss of
+    orthogonality would pass ``ORTHOGONALITY_LOSS`` (each pass multiplies it by ‖w‖ / ‖w⊥‖)."""
     n, k = b.shape
     work = work if work is not None else KrylovWork()
     recycled = recycled if recycled is not None else [None] * k
-    y = np.zeros((n, k)) if x0 is None else np.array(x0, dtype=np.float64)
-    p = np.zeros((n, k)) if x0 is None else np.asarray(M @ y)
+    rt, bt = np.ascontiguousarray(r.T, dtype=np.float64), np.ascontiguousarray(b.T, dtype=np.float64)
+    if x0 is None:
+        y, p = np.zeros((k, n)), np.zeros((k, n))
+    else:
+        guess = np.ascontiguousarray(x0, dtype=np.float64)
+        y, p = np.ascontiguousarray(guess.T), np.ascontiguousarray(np.asarray(M @ guess).T)
     steps = np.zeros(k, dtype=np.int64)
     V = work.get("basis", (k, restart + 1, n))  # the Krylov bases, one per column (rows)
+    MV = work.get("products", (k, restart, n))  # M v_j of each step: the correction's product without a new one
     x, w, u = work.get("x", (n, k)), work.get("w", (k, n)), work.get("u", (k, 1, n))
-    MV = work.get("products", (restart, n, k))  # M v_j of each step: the correction's product without a new one
+    res = work.get("residual", (k, n))
     while True:
-        res = np.ascontiguousarray((b - (y - r * p)).T)  # (k, n)
-        for c, space in enumerate(recycled):
-            if space is not None:
-                alpha = space.coefficients(res[c])
-                y[:, c] += alpha @ space.y
-                p[:, c] += alpha @ space.my
-                res[c] -= alpha @ space.ay
+        np.multiply(rt, p, out=res)  # res = b − (y − r ∘ p)
+        res += bt
+        res -= y
         beta = np.sqrt(np.einsum("kn,kn->k", res, res))
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
-            return y, p, int(steps.sum()), bool(np.all(beta <= atol))
+            return np.ascontiguousarray(y.T), np.ascontiguousarray(p.T), int(steps.sum()), bool(np.all(beta <= atol))
+        for c, space in enumerate(recycled):
+            if space is not None and active[c]:
+                alpha = space.coefficients(res[c])
+                y[c] += alpha @ space.y
+                p[c] += alpha @ space.my
+                np.multiply(rt[c], p[c], out=res[c])
+                res[c] += bt[c]
+                res[c] -= y[c]
+                beta[c] = np.sqrt(res[c] @ res[c])
+        active = (beta > atol) & (steps < max_steps)
+        if not active.any():
+            return np.ascontiguousarray(y.T), np.ascontiguousarray(p.T), int(steps.sum()), bool(np.all(beta <= atol))
         np.multiply(res, (active / np.where(active, beta, 1.0))[:, None], out=V[:, 0])
         H = np.zeros((k, restart + 1, restart))
         g = np.zeros((k, restart + 1))
         g[:, 0] = np.where(active, beta, 0.0)
         cs, sn = np.zeros((k, restart)), np.zeros((k, restart))
         used = np.zeros(k, dtype=np.int64)  # this cycle's steps per column
+        loss = np.zeros(k)  # the basis's estimated loss of orthogonality, per column
         for j in range(restart):
             np.copyto(x, V[:, j].T)
-            mx = np.asarray(M @ x)
-            np.copyto(MV[j], mx)
-            np.multiply(r, mx, out=mx)
-            np.subtract(x, mx, out=mx)
-            np.copyto(w, mx.T)  # A v_j, (k, n)
+            np.copyto(MV[:, j], np.asarray(M @ x).T)
+            np.multiply(rt, MV[:, j], out=w)
+            np.subtract(V[:, j], w, out=w)  # A v_j, (k, n)
             basis = V[:, : j + 1]
             before = np.sqrt(np.einsum("kn,kn->k", w, w))
             h = np.matmul(basis, w[:, :, None])[:, :, 0]
             np.matmul(h[:, None, :], basis, out=u)
             np.subtract(w, u[:, 0], out=w)
             after = np.sqrt(np.einsum("kn,kn->k", w, w))
-            if np.any(after < 0.5 * before):  # cancellation: orthogonalize once more
+            growth = before / np.maximum(after, 1e-300)
+            estimate = (loss + ROUNDING) * growth
+            if np.any(active & (estimate > ORTHOGONALITY_LOSS)):  # orthogonalize once more
                 h2 = np.matmul(basis, w[:, :, None])[:, :, 0]
                 np.matmul(h2[:, None, :], basis, out=u)
                 np.subtract(w, u[:, 0], out=w)
                 h += h2
-                after = np.sqrt(np.einsum("kn,kn->k", w, w))
+                again = np.sqrt(np.einsum("kn,kn->k", w, w))
+                estimate = np.maximum(loss, ROUNDING * after / np.maximum(again, 1e-300))
+                after = again
+            loss = np.maximum(loss, estimate)
             col = np.zeros((k, j + 2))
             col[:, : j + 1], col[:, j + 1] = h, after
             for i in range(j):  # the earlier Givens rotations, for all columns at once
@@ -250,14 +308,12 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             np.multiply(w, (active / np.where(active, after, 1.0))[:, None], out=V[:, j + 1])
             if not active.any():
                 break
-        z = np.zeros((restart, k))
         for c in range(k):
             m = int(used[c])
             if m:
-                z[:m, c] = solve_triangular(H[c, :m, :m], g[c, :m])
-                y[:, c] += z[:m, c] @ V[c, :m]
-        for j in range(int(used.max())):  # M y of the correction, from the steps' own products
-            p += MV[j] * z[j]
+                z = solve_triangular(H[c, :m, :m], g[c, :m])
+                y[c] += z @ V[c, :m]
+                p[c] += z @ MV[c, :m]  # M of the correction, from the steps' own products
 
 
 @dataclass
