@@ -71,33 +71,44 @@ class Source:
     _cosn_last: tuple | None = field(default=None, repr=False, compare=False)  # cosn_unit's last (key, result)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
-    def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
-        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction``. The last result is
-        kept: a design whose other variables moved (a finite-difference step, a power change) does not
-        evaluate this spot again. Read-only."""
+    def _cosn_lit(self, direction: np.ndarray, exponent: float) -> tuple:
+        """(key, unit, c, c^n) at a direction and exponent: every sample's cosine to the axis (0 behind
+        the spot) and its power, and the irradiance per unit flux (2N,). The last is kept: cosn_unit and
+        cosn_gradients at the same design (an evaluation and its gradient) share it, and a design whose
+        other variables moved (a finite-difference step, a power change) does not evaluate this spot
+        again."""
         key = (np.asarray(direction, dtype=np.float64).tobytes(), float(exponent))
-        if self._cosn_last is not None and self._cosn_last[0] == key:
-            return self._cosn_last[1]
-        c = np.maximum(self.geometry.direction64() @ direction, 0.0)
-        np.power(c, exponent, out=c)
-        c *= (exponent + 1.0) / (2.0 * np.pi)
-        unit = self.geometry.per_side(c)
-        unit.flags.writeable = False
-        self._cosn_last = (key, unit)
-        return unit
-
-    def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray):
-        """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn."""
+        last = self._cosn_last
+        if last is not None and last[0] == key:
+            return last
         geo = self.geometry
-        d = geo.direction64()
-        c = d @ direction
-        lit = c > 0
-        d, c = d[lit], c[lit]
-        gw = weight_side[geo.side[lit]] * geo.g[lit] / geo.samples
+        c = geo.direction64() @ direction
+        np.maximum(c, 0.0, out=c)
+        cn = c**exponent
+        unit = np.bincount(geo.side, weights=cn * geo.g, minlength=geo.sides)
+        unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
+        unit.flags.writeable = False
+        self._cosn_last = (key, unit, c, cn)
+        return self._cosn_last
+
+    def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
+        """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction`` (kept for the
+        last direction and exponent, see _cosn_lit). Read-only."""
+        return self._cosn_lit(direction, exponent)[1]
+
+    def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray,
+                       exponent_gradient: bool = True):
+        """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn (0.0
+        unless ``exponent_gradient``)."""
+        geo = self.geometry
+        _, _, c, cn = self._cosn_lit(direction, exponent)
+        safe = np.maximum(c, 1e-300)  # behind the spot c = c^n = 0: its terms vanish
+        gw = weight_side[geo.side] * geo.g
         k = (exponent + 1.0) / (2.0 * np.pi)
-        cn1 = c ** (exponent - 1.0)
-        d_dir = (gw * k * exponent * cn1) @ d
-        d_exp = float(gw @ (cn1 * c * (1.0 / (2.0 * np.pi) + k * np.log(c))))
+        d_dir = (gw * (cn / safe)) @ geo.direction64() * (k * exponent / geo.samples)
+        d_exp = 0.0
+        if exponent_gradient:
+            d_exp = float(gw @ (cn * (1.0 / (2.0 * np.pi) + k * np.log(safe)))) / geo.samples
         return d_dir, d_exp
 
 

@@ -441,7 +441,8 @@ class VariableSet:
                 continue
             weight = state.strengths[k] * (d_all @ spot.color)
             direction, dv_du, dv_dv = self._direction(spot, x)
-            d_dir, d_exp = model.sources[k].cosn_gradients(direction, self._exponent(spot, x), weight)
+            d_dir, d_exp = model.sources[k].cosn_gradients(direction, self._exponent(spot, x), weight,
+                                                           spot.exponent_index is not None)
             if spot.direction_index is not None:
                 grad[spot.direction_index] = float(d_dir @ dv_du)
                 grad[spot.direction_index + 1] = float(d_dir @ dv_dv)
@@ -467,7 +468,8 @@ class VariableSet:
             weight = np.zeros(2 * m)
             weight[:m] = state.strengths[k] * (g @ spot.color)
             direction, dv_du, dv_dv = self._direction(spot, x)
-            d_dir, d_exp = sources[k].cosn_gradients(direction, self._exponent(spot, x), weight)
+            d_dir, d_exp = sources[k].cosn_gradients(direction, self._exponent(spot, x), weight,
+                                                     spot.exponent_index is not None)
             if spot.direction_index is not None:
                 grad[spot.direction_index] += float(d_dir @ dv_du)
                 grad[spot.direction_index + 1] += float(d_dir @ dv_dv)
