@@ -9,10 +9,14 @@ downlights, 4 cos^n wall washers and a ceiling area panel. Props' bevel grids ma
 Prints: triangles, light-mesh elements, active sides, seconds per stage (wall and CPU), peak memory and
 the estimate, then one optimizer evaluation (objective + adjoint gradient, warm as inside an
 optimization: the median over 10 nearby points) with 16 free lamp powers, the wall washers' directions
-and two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat: once with the adjoint
-solved at the model's tolerance, once at the optimizers' own (what an optimization's evaluations cost).
+and two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat: once with the solves
+at the model's tolerance, once at the optimizers' own (forward 1e-5, adjoint 1e-3: what an optimization's
+evaluations cost). With ``--optimizer-run ITERATIONS``, then one real L-BFGS-B start on that problem
+(``optimize(problem, method="lbfgsb", max_iterations=ITERATIONS, workers=1)``) and its seconds per
+evaluation (gradients included).
 
     python scripts/bench_living_room.py [--element-size 0.25] [--detail 6] [--refine-error 0.02]
+        [--optimizer-run 40]
 
 With ``--refine-error`` (settings.refine_error) the baseline refines the light mesh and prints, per
 light mesh of the refinement, its elements, estimated interpolation error (largest over the objects)
@@ -41,7 +45,11 @@ from bench_scale import rounded_box, uv_sphere  # noqa: E402
 
 from radioptimization_addon.engine import shapes  # noqa: E402
 from radioptimization_addon.engine.optimize import build_problem  # noqa: E402
-from radioptimization_addon.engine.optimize.multistart import OPTIMIZER_ADJOINT_TOLERANCE  # noqa: E402
+from radioptimization_addon.engine.optimize.multistart import (  # noqa: E402
+    OPTIMIZER_ADJOINT_TOLERANCE,
+    OPTIMIZER_FORWARD_FACTOR,
+    optimize,
+)
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb  # noqa: E402
 from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections  # noqa: E402
@@ -100,6 +108,8 @@ def main(argv=None):
     ap.add_argument("--element-size", type=float, default=Settings().max_element_size)
     ap.add_argument("--detail", type=int, default=6, help="bevel grid cells per rounded-box face side")
     ap.add_argument("--refine-error", type=float, default=0.0, help="settings.refine_error (0: no refinement)")
+    ap.add_argument("--optimizer-run", type=int, default=0, metavar="ITERATIONS",
+                    help="also one L-BFGS-B start of at most this many iterations (0: none)")
     args = ap.parse_args(argv)
     scene = living_room(args.detail)
     triangles = sum(len(m.triangles) for m in scene.meshes)
@@ -130,12 +140,14 @@ def main(argv=None):
     problem = build_problem(model, parse_sections(free, goals, constraints))
     v = problem.variables
     coefs = np.ones(problem.n_goals)
-    # adjoint solves at the model's tolerance (BoundProblem.gradient outside an optimizer), then at the one
-    # the optimizers set (multistart.OPTIMIZER_ADJOINT_TOLERANCE); forward solves at the model's in both
-    for label, adjoint_tolerance in (("adjoint at the model's tolerance", None),
-                                     ("adjoint at the optimizers' tolerance", OPTIMIZER_ADJOINT_TOLERANCE)):
+    # solves at the model's tolerance (BoundProblem outside an optimizer), then at the ones the optimizers
+    # set (multistart.OPTIMIZER_FORWARD_FACTOR × the model's, OPTIMIZER_ADJOINT_TOLERANCE)
+    for label, forward_tolerance, adjoint_tolerance in (
+            ("solves at the model's tolerance", None, None),
+            ("solves at the optimizers' tolerances", OPTIMIZER_FORWARD_FACTOR * settings.tolerance,
+             OPTIMIZER_ADJOINT_TOLERANCE)):
         problem.reset()
-        problem.adjoint_tolerance = adjoint_tolerance
+        problem.forward_tolerance, problem.adjoint_tolerance = forward_tolerance, adjoint_tolerance
         rng = np.random.default_rng(0)
         x0 = v.to_unit(v.initial)
         problem.gradient(problem.evaluate(v.from_unit(x0)), 1.0, coefs)  # the first (cold) evaluation
@@ -151,6 +163,16 @@ def main(argv=None):
         print(f"optimizer evaluation (objective + adjoint gradient, {v.size} variables, warm; {label}): "
               f"median {np.median(times):.3f} s wall ({np.median(cpu_times):.3f} s CPU), "
               f"max {max(times):.3f} s over 10 nearby points; forward GMRES steps {np.mean(steps):.1f} (3 channels)")
+    problem.forward_tolerance = problem.adjoint_tolerance = None
+    if args.optimizer_run:  # what a real optimizer's evaluations cost: one L-BFGS-B start
+        problem.reset()
+        t, c = time.perf_counter(), time.process_time()
+        res = optimize(problem, method="lbfgsb", max_iterations=args.optimizer_run, workers=1)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        print(f"L-BFGS-B ({args.optimizer_run} iterations at most, one start): {wall:.1f} s wall ({cpu:.1f} s CPU), "
+              f"{res.evaluations} evaluations and {res.gradient_evaluations} gradients: {wall / res.evaluations:.3f} s "
+              f"wall ({cpu / res.evaluations:.3f} s CPU) per evaluation; objective {res.objective:.6g}, "
+              f"{res.total_iterations} iterations, goals {'met' if res.feasible else 'not met'}")
 
 if __name__ == "__main__":
     main()

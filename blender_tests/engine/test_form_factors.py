@@ -270,6 +270,58 @@ def test_solves_from_a_span_of_earlier_solutions():
         np.testing.assert_allclose(x, cold, rtol=1e-6)
 
 
+def test_a_span_fit_kept_between_fits_equals_a_fit_made_whole():
+    """An optimizer changes the reflectance of a few objects between solves: the span makes again only
+    those columns of its fit (and the rows of pairs added since), and its Gram matrix by their share. The
+    result equals the fit made whole from the same pairs, through ring-buffer wraps and a change of most
+    rows, and the fit's residual is the least one (orthogonal to every A y_j)."""
+    from radioptimization_addon.engine.solver import SolutionSpan
+
+    n, rng = 3000, np.random.default_rng(11)
+    span = SolutionSpan(n, size=4)
+    rho = rng.uniform(0.2, 0.9, n)
+    for step in range(9):
+        span.add(0, rng.random(n), rng.random(n))
+        rho = rho.copy()
+        if step == 6:  # most rows: made whole
+            rho *= 1.01
+        elif step % 2:  # one object's sides, or none
+            rho[rng.integers(0, n - 200):][:200] = rng.uniform(0.1, 0.9)
+        kept = span.recycled(0, rho)
+        whole = SolutionSpan(n, size=4)
+        m = min(step + 1, 4)
+        whole.y[0, :m], whole.my[0, :m], whole.count[0] = span.y[0, :m], span.my[0, :m], m
+        made = whole.recycled(0, rho)
+        np.testing.assert_array_equal(kept.ay, made.ay)
+        np.testing.assert_allclose(kept.gram_pinv, made.gram_pinv, rtol=1e-9, atol=1e-12 * np.abs(made.gram_pinv).max())
+        target = rng.random(n)
+        residual = target - kept.coefficients(target) @ kept.ay
+        assert np.abs(kept.ay @ residual).max() <= 1e-9 * np.abs(kept.ay @ target).max()
+
+
+def test_a_slow_system_converges_over_restarts_to_an_exact_solve():
+    """Reflectance up to 0.99: GMRES needs more than one restart cycle, its Gram–Schmidt repeating only when
+    the basis would lose orthogonality; the answer still meets a 1e-12 residual and an exact LU solve."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    from radioptimization_addon.engine.solver import RESTART, Transport
+
+    F = _random_transport_matrix(n=2000, per_row=20, seed=5)
+    F = (F / 0.9).tocsr()  # a closed enclosure: rows sum to 1
+    n = F.shape[0]
+    rng = np.random.default_rng(12)
+    rho = rng.uniform(0.95, 0.99, (n, 3))
+    rhs = rng.random((n, 3))
+    tr = Transport(F, tolerance=1e-12, threads=1)
+    x, info = tr.solve(rho, rhs)
+    assert info.converged and info.residual <= 1e-12
+    assert info.iterations > 3 * RESTART  # more than one cycle per channel
+    for c in range(3):
+        exact = splu((sp.identity(n) - sp.diags(rho[:, c]) @ F).tocsc()).solve(rhs[:, c])
+        np.testing.assert_allclose(x[:, c], exact, rtol=1e-9)
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 def test_spread_reads_only_the_rows_a_cotangent_touches(threads):
     from radioptimization_addon.engine.solver import Transport

@@ -267,6 +267,25 @@ def test_callback_sees_every_iteration_and_can_stop(two_lamps):
     assert result.cancelled and np.all(np.isfinite(result.x))
 
 
+def test_the_starts_solve_looser_and_the_reported_design_at_the_models_tolerance(one_lamp):
+    """Inside a start, forward solves stop at OPTIMIZER_FORWARD_FACTOR × the model's tolerance (and the
+    adjoint at its own); the reported design is solved again at the model's, and the problem's
+    tolerances are the model's again afterwards."""
+    from radioptimization_addon.engine.optimize.multistart import OPTIMIZER_FORWARD_FACTOR
+
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "North Wall", "variable": "reflectance"}]
+    problem = problem_of(one_lamp, free, LEAST_POWER, [DESK_GOAL])
+    residuals = []
+    result = optimize(problem, method="lbfgsb", callback=lambda info: residuals.append(
+        info.evaluation.solution.info.residual))
+    tolerance = one_lamp.settings.tolerance
+    assert residuals and max(residuals) <= OPTIMIZER_FORWARD_FACTOR * tolerance
+    assert max(residuals) > tolerance  # the looser solves were used
+    assert result.solution.info.converged and result.solution.info.residual <= tolerance
+    assert problem.forward_tolerance is None and problem.adjoint_tolerance is None
+    assert result.feasible and result.goals[0].achieved >= 297.0
+
+
 def test_result_fields_and_history(two_lamps):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]))

@@ -221,10 +221,11 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     (kept, so no product of its own), and the next cycle checks the residual b − (y − r ∘ M y).
     ``recycled[c]``: earlier solutions of column c's system; each cycle that has not converged starts
     from the least-residual combination of them (their products are known: no product). Returns (y,
-    M y, steps summed over the columns, converged). Inside, the columns are rows (k, n), so every update
-    is contiguous; only the product's input and output are (n, k). Classical Gram–Schmidt as batched
-    matrix products on reused buffers (``work``), repeated only when the basis's estimated loss of
-    orthogonality would pass ``ORTHOGONALITY_LOSS`` (each pass multiplies it by ‖w‖ / ‖w⊥‖)."""
+    M y, steps summed over the columns, converged), y and M y (n, k) as views of (k, n) rows: inside,
+    the columns are rows, so every update is contiguous; only the product's input and output are
+    (n, k). Classical Gram–Schmidt as batched matrix products on reused buffers (``work``), repeated
+    only when the basis's estimated loss of orthogonality would pass ``ORTHOGONALITY_LOSS`` (each pass
+    multiplies it by ‖w‖ / ‖w⊥‖)."""
     n, k = b.shape
     work = work if work is not None else KrylovWork()
     recycled = recycled if recycled is not None else [None] * k
@@ -246,7 +247,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
         beta = np.sqrt(np.einsum("kn,kn->k", res, res))
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
-            return np.ascontiguousarray(y.T), np.ascontiguousarray(p.T), int(steps.sum()), bool(np.all(beta <= atol))
+            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol))
         for c, space in enumerate(recycled):
             if space is not None and active[c]:
                 alpha = space.coefficients(res[c])
@@ -258,7 +259,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
                 beta[c] = np.sqrt(res[c] @ res[c])
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
-            return np.ascontiguousarray(y.T), np.ascontiguousarray(p.T), int(steps.sum()), bool(np.all(beta <= atol))
+            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol))
         np.multiply(res, (active / np.where(active, beta, 1.0))[:, None], out=V[:, 0])
         H = np.zeros((k, restart + 1, restart))
         g = np.zeros((k, restart + 1))

@@ -17,9 +17,10 @@ brightness), every objective term (objectives.py) and every goal (goals.py). Its
   verification and the benchmark.
 
 Every forward solve starts from the least-residual combination of the last ``WARM_SOLUTIONS``
-solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's; adjoint solves stop
-at ``adjoint_tolerance`` (the optimizers set it, multistart.py); a gradient asked again for the same
-evaluation and coefficients (a line search landing on a cached point) is not solved again.
+solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's; forward and adjoint
+solves stop at ``forward_tolerance`` and ``adjoint_tolerance`` (None: the model's; the optimizers set
+both, multistart.py); a gradient asked again for the same evaluation and coefficients (a line search
+landing on a cached point) is not solved again.
 """
 
 from __future__ import annotations
@@ -128,6 +129,7 @@ class BoundProblem:
         self.column_cache: dict = {}  # the power subproblems' shared solves (power_subproblem)
         self.reset()  # and: the forward solves' span, no last gradient
         self.adjoint_tolerance: float | None = None  # None: the model's (Settings.tolerance)
+        self.forward_tolerance: float | None = None  # likewise, for evaluate's solves
         if use_influence is None:
             use_influence = self.variables.power_only and gradient == "adjoint"
         self.influence = None
@@ -221,7 +223,8 @@ class BoundProblem:
             solution = _InfluenceSolution(self.influence, state.strengths)
             fields = self.influence.element_fields(state.strengths)
         else:
-            solution = self.model.solve(state.strengths, state.reflectance, state.units, x0=self._warm_forward)
+            solution = self.model.solve(state.strengths, state.reflectance, state.units, x0=self._warm_forward,
+                                        tolerance=self.forward_tolerance)
         self.solve_seconds += time.perf_counter() - t0
         ev = self._measure(x, state, solution, fields)
         self.evaluations += 1
