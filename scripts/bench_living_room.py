@@ -10,10 +10,10 @@ Prints: triangles, light-mesh elements, active sides, seconds per stage (wall an
 the estimate, then one optimizer evaluation (objective + adjoint gradient, warm as inside an
 optimization: the median over 10 nearby points) with 16 free lamp powers, the wall washers' directions
 and two wall reflectances, a 300 lx minimum on the coffee table and the sofa seat: once with the solves
-at the model's tolerance, once at the optimizers' own (forward 1e-5, adjoint 1e-3: what an optimization's
-evaluations cost). With ``--optimizer-run ITERATIONS``, then one real L-BFGS-B start on that problem
-(``optimize(problem, method="lbfgsb", max_iterations=ITERATIONS, workers=1)``) and its seconds per
-evaluation (gradients included).
+at the model's tolerance, once at the optimizers' own (forward 1e-5 as in L-BFGS-B's first round,
+adjoint 1e-3: what an optimization's evaluations cost). With ``--optimizer-run ITERATIONS``, then one
+real L-BFGS-B start on that problem (``optimize(problem, method="lbfgsb", max_iterations=ITERATIONS,
+workers=1)``) and its seconds per evaluation (gradients included).
 
     python scripts/bench_living_room.py [--element-size 0.25] [--detail 6] [--refine-error 0.02]
         [--optimizer-run 40]
@@ -45,11 +45,8 @@ from bench_scale import rounded_box, uv_sphere  # noqa: E402
 
 from radioptimization_addon.engine import shapes  # noqa: E402
 from radioptimization_addon.engine.optimize import build_problem  # noqa: E402
-from radioptimization_addon.engine.optimize.multistart import (  # noqa: E402
-    OPTIMIZER_ADJOINT_TOLERANCE,
-    OPTIMIZER_FORWARD_FACTOR,
-    optimize,
-)
+from radioptimization_addon.engine.optimize.multistart import OPTIMIZER_ADJOINT_TOLERANCE, optimize  # noqa: E402
+from radioptimization_addon.engine.optimize.penalty import FORWARD_TOLERANCE_FACTOR  # noqa: E402
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb  # noqa: E402
 from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections  # noqa: E402
@@ -141,10 +138,10 @@ def main(argv=None):
     v = problem.variables
     coefs = np.ones(problem.n_goals)
     # solves at the model's tolerance (BoundProblem outside an optimizer), then at the ones the optimizers
-    # set (multistart.OPTIMIZER_FORWARD_FACTOR × the model's, OPTIMIZER_ADJOINT_TOLERANCE)
+    # set (L-BFGS-B's first round: penalty.FORWARD_TOLERANCE_FACTOR × the model's; OPTIMIZER_ADJOINT_TOLERANCE)
     for label, forward_tolerance, adjoint_tolerance in (
             ("solves at the model's tolerance", None, None),
-            ("solves at the optimizers' tolerances", OPTIMIZER_FORWARD_FACTOR * settings.tolerance,
+            ("solves at the optimizers' tolerances", FORWARD_TOLERANCE_FACTOR * settings.tolerance,
              OPTIMIZER_ADJOINT_TOLERANCE)):
         problem.reset()
         problem.forward_tolerance, problem.adjoint_tolerance = forward_tolerance, adjoint_tolerance

@@ -267,11 +267,11 @@ def test_callback_sees_every_iteration_and_can_stop(two_lamps):
     assert result.cancelled and np.all(np.isfinite(result.x))
 
 
-def test_the_starts_solve_looser_and_the_reported_design_at_the_models_tolerance(one_lamp):
-    """Inside a start, forward solves stop at OPTIMIZER_FORWARD_FACTOR × the model's tolerance (and the
-    adjoint at its own); the reported design is solved again at the model's, and the problem's
-    tolerances are the model's again afterwards."""
-    from radioptimization_addon.engine.optimize.multistart import OPTIMIZER_FORWARD_FACTOR
+def test_the_first_round_solves_looser_and_the_reported_design_at_the_models_tolerance(one_lamp):
+    """lbfgsb's first round (ftol 10⁻⁴) solves forward at FORWARD_TOLERANCE_FACTOR × the model's
+    tolerance, the later rounds at the model's; the reported design is solved again at the model's, and
+    the problem's tolerances are its own again afterwards."""
+    from radioptimization_addon.engine.optimize.penalty import FORWARD_TOLERANCE_FACTOR
 
     free = [{"object": "Lamp", "variable": "power"}, {"object": "North Wall", "variable": "reflectance"}]
     problem = problem_of(one_lamp, free, LEAST_POWER, [DESK_GOAL])
@@ -279,8 +279,8 @@ def test_the_starts_solve_looser_and_the_reported_design_at_the_models_tolerance
     result = optimize(problem, method="lbfgsb", callback=lambda info: residuals.append(
         info.evaluation.solution.info.residual))
     tolerance = one_lamp.settings.tolerance
-    assert residuals and max(residuals) <= OPTIMIZER_FORWARD_FACTOR * tolerance
-    assert max(residuals) > tolerance  # the looser solves were used
+    assert residuals and max(residuals) <= FORWARD_TOLERANCE_FACTOR * tolerance
+    assert max(residuals) > tolerance  # the first round's looser solves
     assert result.solution.info.converged and result.solution.info.residual <= tolerance
     assert problem.forward_tolerance is None and problem.adjoint_tolerance is None
     assert result.feasible and result.goals[0].achieved >= 297.0

@@ -5,8 +5,8 @@ normalized coordinates z ∈ [0, 1]ⁿ (variables.py), on the objective divided 
 f_scale = max(|f(x0)|, max_j |∂f/∂z_j(x0)|) (1 if both vanish), and on goal residuals normalized by the
 goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to the methods (penalty.py:
 ``lbfgsb``, ``paper``; constrained.py: ``slsqp``, ``trust-constr``). Inside, adjoint solves stop at
-``OPTIMIZER_ADJOINT_TOLERANCE`` and forward solves at ``OPTIMIZER_FORWARD_FACTOR`` × the model's
-tolerance (the reported design at the model's).
+``OPTIMIZER_ADJOINT_TOLERANCE``, and lbfgsb's first round solves forward at a looser tolerance
+(penalty.py, ``FORWARD_TOLERANCE_FACTOR``); the reported design is solved at the model's.
 
 Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's values, the others from
 points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
@@ -81,12 +81,6 @@ from .run import Run, Stop
 # 1.3–4.7% of the largest component, and a small component may change sign; 1e-6 did not make the seeds
 # agree better (README, Known limits). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
-# Forward solves inside the optimizers stop at this multiple of the model's tolerance (1e-5 at the default
-# 1e-6): about 2 fewer GMRES steps per channel from the warm starts (measured on
-# scripts/bench_living_room.py's L-BFGS-B run: 14 instead of 19 over the 3 channels), the objective's and
-# goals' noise 10× the model's, still far inside the goals' 1% (and the adjoint's 1e-3). The reported
-# design is solved again at the model's (optimize: the final evaluation after problem.reset()).
-OPTIMIZER_FORWARD_FACTOR = 10.0
 # Method auto (module docstring): the turns of a spot's (u, v) in a hop, the level (normalized) above
 # which a power counts as on, the distance (max over normalized coordinates) below which two designs
 # count as one basin, the polish's iterations and the rounds of hops.
@@ -248,9 +242,7 @@ def _run_start(problem, index, method, z0, max_iterations, keep_best, penalty_we
         return _scan_start(problem, index, z0, max_iterations, penalty_weight, callback, t_start, iteration0)
     problem.reset()
     evaluations0, gradients0 = problem.evaluations, problem.gradient_evaluations
-    saved = problem.adjoint_tolerance, problem.forward_tolerance
-    problem.adjoint_tolerance = OPTIMIZER_ADJOINT_TOLERANCE
-    problem.forward_tolerance = OPTIMIZER_FORWARD_FACTOR * problem.model.settings.tolerance
+    saved_adjoint, problem.adjoint_tolerance = problem.adjoint_tolerance, OPTIMIZER_ADJOINT_TOLERANCE
     try:
         run = Run(problem, method, max_iterations, callback, penalty_weight,
                   time.perf_counter() if t_start is None else t_start)
@@ -273,7 +265,7 @@ def _run_start(problem, index, method, z0, max_iterations, keep_best, penalty_we
                            problem.gradient_evaluations - gradients0,
                            np.clip(np.asarray(z, dtype=np.float64), 0.0, 1.0))
     finally:
-        problem.adjoint_tolerance, problem.forward_tolerance = saved
+        problem.adjoint_tolerance = saved_adjoint
     if stopped:
         raise _Cancelled(outcome)
     return outcome

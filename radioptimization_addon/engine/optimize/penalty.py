@@ -9,7 +9,9 @@
   (λ starts at 1, i.e. a goal is first assumed to be worth one objective scale). Inner solves are
   inexact at first (ftol 10⁻⁴, pgtol 10⁻³, tightened ×10⁻³ / ×10⁻² per round down to 10⁻¹² / 10⁻⁸)
   and take at most ``INNER_MAX_ITERATIONS`` (40) L-BFGS-B iterations: a longer round grinds on
-  multipliers that are still off. The rounds end when the measure is ≤ ``PENALTY_TOLERANCE`` (0.5%)
+  multipliers that are still off. A round's forward solves stop at 0.1 × its ftol, between the model's
+  tolerance and 10× it (the first round at 10⁻⁵ by default, the later ones at the model's). The
+  rounds end when the measure is ≤ ``PENALTY_TOLERANCE`` (0.5%)
   after a round that converged at the final tolerances, or μ reaches 10⁸ (goals infeasible). A feasible
   goal therefore ends within 0.5% (design.md promises 1%): a user who asks for 300 lx gets ≥ 298.5 lx.
   Convergence on problems with many active goals and nonlinear variables (spot directions) can take a
@@ -41,6 +43,14 @@ INNER_GTOL_START, INNER_GTOL_SHRINK = 1e-3, 1e-2
 # still off (measured on scripts/bench_optimize.py: 99 iterations for 0.5% of objective); updating them
 # does more. A capped round does not count as converged.
 INNER_MAX_ITERATIONS = 40
+# A round's forward solves stop at FORWARD_NOISE_SHARE × its ftol, within [1, FORWARD_TOLERANCE_FACTOR] ×
+# the model's tolerance: the first round (ftol 10⁻⁴) at 10× the model's default 10⁻⁶, the later ones at
+# the model's. Measured on scripts/bench_living_room.py's L-BFGS-B run (40 iterations, all in the first
+# round): 14 forward GMRES steps per solve instead of 19 (3 channels). With 10× in every round,
+# scripts/bench_optimize.py's run stopped on f's relative reduction after 90 iterations at 48.7 W (153
+# and 47.5 W at the model's): the noise then reached the later rounds' ftol.
+FORWARD_TOLERANCE_FACTOR = 10.0
+FORWARD_NOISE_SHARE = 0.1
 PAPER_PENALTY_WEIGHT = 1000.0
 PAPER_BARRIER_WEIGHT = 1e-16
 PAPER_CLAMP = 1e-4
@@ -56,8 +66,18 @@ def _projected_gradient(z, g) -> float:
 def lbfgsb(run, z0):
     """Augmented Lagrangian (PHR) rounds of L-BFGS-B. Goals of the form ``min >= K`` / ``max <= K``
     are imposed element by element (c_i = (K − q_i)/σ ≤ 0 with a multiplier each, area-weighted),
-    which is exact; the others through their smooth stat."""
+    which is exact; the others through their smooth stat. Each round sets the problem's forward
+    tolerance from its ftol (FORWARD_NOISE_SHARE); the problem's own is restored at the end."""
+    saved = run.p.forward_tolerance
+    try:
+        return _lbfgsb_rounds(run, z0)
+    finally:
+        run.p.forward_tolerance = saved
+
+
+def _lbfgsb_rounds(run, z0):
     p = run.p
+    model_tolerance = p.model.settings.tolerance
     n_goals = p.n_goals
     elementwise = [g.elementwise for g in p.goals]
     weights = [g.area_weight for g in p.goals]
@@ -88,6 +108,8 @@ def lbfgsb(run, z0):
             ftol = max(INNER_FTOL, INNER_FTOL_START * INNER_FTOL_SHRINK**round_index)
             gtol = max(INNER_GTOL, INNER_GTOL_START * INNER_GTOL_SHRINK**round_index)
         final_tolerance = ftol == INNER_FTOL and gtol == INNER_GTOL
+        p.forward_tolerance = max(model_tolerance, min(FORWARD_TOLERANCE_FACTOR * model_tolerance,
+                                                       FORWARD_NOISE_SHARE * ftol))
 
         def merit(zz, mu=mu, lam=lam):
             ev = p.evaluate(run.x_of(zz))
