@@ -145,12 +145,13 @@ class SolutionSpan:
             gram[:m, :m] = ay @ ay.T
             self._updates[c] = 0
         else:
-            old = np.flatnonzero(made)
+            old = np.ix_(made, made)
             if len(changed):  # the made rows: their changed columns, and the Gram matrix by the difference
-                rows = np.ix_(old, changed)
-                before, after = ay[rows], y[rows] - rho[changed] * my[rows]
-                gram[np.ix_(old, old)] += after @ after.T - before @ before.T
-                ay[rows] = after
+                # (over all m rows, as whole-row slices are faster to index; the rows not made yet are
+                # made whole below, and their entries of the difference are not used)
+                before, after = ay[:, changed], y[:, changed] - rho[changed] * my[:, changed]
+                gram[:m, :m][old] += (after @ after.T - before @ before.T)[old]
+                ay[:, changed] = after
             new = np.flatnonzero(~made)
             if len(new):  # pairs added since: made whole, with their rows of the Gram matrix
                 ay[new] = y[new] - rho * my[new]
