@@ -63,10 +63,11 @@ def form_factors(
     if n == 0 or not len(rows):
         return sp.csr_matrix((len(rows), ns), dtype=dtype)
     k = int(rays_per_side)
-    # each piece's normal and tangent frame for its front (rows < P) and back: gathered per ray (the
-    # frames were computed per ray, ~15% of the stage's arithmetic besides the rays)
+    # each piece's tangent frame and normal for its front (rows < P) and back, float32 as Embree takes
+    # them: gathered per ray in one take (the frames were computed per ray, ~15% of the stage's arithmetic
+    # besides the rays)
     piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
-    frames = np.concatenate(orthonormal_frames(piece_normal), axis=1)  # (2P, 6): both tangents, one gather
+    frames = np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)  # (2P, 9)
     pieces_total = len(elements.piece_normal32)
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)
@@ -75,17 +76,19 @@ def form_factors(
     def tally(index: int):
         sides = rows[starts[index]:starts[index] + chunk]
         rng = np.random.default_rng([seed, int(sides[0])])
-        elem = sides % n
         m = len(sides)
         # Stratify origins and directions independently; strata are paired in random order.
-        origins, piece = sample_elements(elements, elem, stratified_unit_square(rng, m, k))
-        ray_piece = piece.reshape(-1) + pieces_total * np.repeat(sides >= n, k)
-        normals = np.take(piece_normal, ray_piece, axis=0)
-        tangents = np.take(frames, ray_piece, axis=0)
-        dirs = cosine_directions(normals, stratified_unit_square(rng, m, k).reshape(-1, 1, 2),
-                                 (tangents[:, :3], tangents[:, 3:])).reshape(-1, 3)
-        origins = origins.reshape(-1, 3).astype(np.float32) + eps * normals
-        del piece
+        origins, piece = sample_elements(elements, sides % n, stratified_unit_square(rng, m, k), np.float32)
+        ray_piece = piece.reshape(-1)
+        ray_piece += pieces_total * np.repeat(sides >= n, k)
+        frame = np.take(frames, ray_piece, axis=0)
+        del piece, ray_piece
+        dirs = cosine_directions(frame[:, 6:], stratified_unit_square(rng, m, k).reshape(-1, 1, 2),
+                                 (frame[:, :3], frame[:, 3:6])).reshape(-1, 3)
+        origins = origins.reshape(-1, 3)
+        for j in range(3):  # lifted off the surface along the side's normal
+            origins[:, j] += eps * frame[:, 6 + j]
+        del frame
         return _tally_hits(elements, caster, origins, dirs, m, k, dtype)
 
     return _assemble(caster, tally, len(starts), ns, progress)
@@ -98,15 +101,20 @@ def _tally_hits(elements: Elements, caster: RayCaster, origins, dirs, m: int, k:
     n = elements.count
     ns = 2 * n
     prim, _ = caster.intersect(origins, dirs, threads=1, distances=False)
-    hit = np.nonzero(prim >= 0)[0]
-    hit_piece = prim[hit]
     # 32-bit keys (row · 2N + side) sort about twice as fast as 64-bit ones, where they fit
     key_type = np.int32 if m * ns < np.iinfo(np.int32).max else np.int64
-    facing = np.einsum("ij,ij->i", dirs[hit], elements.piece_normal32[hit_piece]) >= 0  # the back side is hit
-    key = (hit // k).astype(key_type)
-    key *= ns
-    key += elements.piece_element[hit_piece].astype(key_type)
-    key += facing.astype(key_type) * n
+    missed = prim < 0
+    hit_piece = np.where(missed, 0, prim)  # keyed over all rays, the misses dropped after (few in rooms)
+    # the back side is hit where the ray runs along the piece's normal: the sign of d·n, by coordinate
+    normal = elements.piece_normal_rows
+    facing = dirs[:, 0] * normal[0].take(hit_piece)
+    facing += dirs[:, 1] * normal[1].take(hit_piece)
+    facing += dirs[:, 2] * normal[2].take(hit_piece)
+    key = np.repeat(np.arange(0, m * ns, ns, dtype=key_type), k)
+    key += elements.piece_element.take(hit_piece).astype(key_type, copy=False)
+    key += (facing >= 0).astype(key_type) * key_type(n)
+    if missed.any():
+        key = key[~missed]
     key.sort()
     first = np.ones(len(key), dtype=bool)
     np.not_equal(key[1:], key[:-1], out=first[1:])

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from functools import partial
+from functools import cached_property, partial
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -113,10 +113,53 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
         points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
-        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b])
+        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
         if progress is not None:
             progress(b / n)
     return points, normals
+
+
+def _shadow_rays(caster: RayCaster, points, normals, targets, eps: float, threads: int | None = None,
+                 front_only: bool = False):
+    """Shadow rays from sample points (points, normals (..., 3)) to targets (..., 3) or one target (3,),
+    coordinate by coordinate (arithmetic on (..., 3) arrays runs numpy's loops 3 values at a time). Each
+    origin is lifted off its surface towards its target's side, and the ray aims from the lifted point,
+    so it ends short of the target whatever its angle. Returns ``blocked`` (...) bool (something lies
+    in between), ``facing`` = (target − point)·normal, ``offset`` = target − point and ``unit``, the
+    unit direction from the lifted origin, per coordinate (lists of 3 float64 arrays (...)), and ``r``,
+    the lifted origin's distance. ``front_only``: only points whose normal faces the target cast
+    (the others count as blocked)."""
+    shape = points.shape[:-1]
+    offset = [targets[..., j] - points[..., j] for j in range(3)]
+    facing = offset[0] * normals[..., 0]
+    facing += offset[1] * normals[..., 1]
+    facing += offset[2] * normals[..., 2]
+    lift = np.sign(facing)
+    lift *= eps
+    origin = np.empty(shape + (3,), dtype=np.float32)  # what Embree takes
+    direction = np.empty(shape + (3,), dtype=np.float32)
+    unit, r = [], np.zeros(shape)
+    for j in range(3):
+        o = lift * normals[..., j]
+        o += points[..., j]
+        origin[..., j] = o
+        w = np.subtract(targets[..., j], o, out=o)
+        unit.append(w)
+        r += w * w
+    np.sqrt(r, out=r)
+    np.maximum(r, 1e-9, out=r)
+    for j in range(3):
+        unit[j] /= r
+        direction[..., j] = unit[j]
+    distance = np.maximum(r - 2 * eps, 0)
+    if front_only:
+        cast = facing > 0
+        blocked = np.ones(shape, dtype=bool)
+        blocked[cast] = caster.occluded(origin[cast], direction[cast], distance[cast], threads)
+    else:  # every sample casts: no masked copies of the rays
+        blocked = caster.occluded(origin.reshape(-1, 3), direction.reshape(-1, 3), distance.reshape(-1),
+                                  threads).reshape(shape)
+    return blocked, facing, offset, unit, r
 
 
 def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radius: float = 0.0,
@@ -126,32 +169,29 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     radius R is d²/(d² + R²). ``front_only``: only points whose normal faces the light cast a shadow ray
     (sensors read their front side only; the others' back side is left dark)."""
     points, normals = points
-    side = np.sign(np.einsum("nsk,nsk->ns", light_pos[None, None, :] - points, normals))
-    # Lift the origin off the surface towards the light's side, then aim from the lifted point, so the
-    # shadow ray ends short of the light whatever its angle.
-    origin = points + side[..., None] * normals * eps
-    v = light_pos[None, None, :] - origin
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    if front_only:
-        cast = side > 0
-        blocked = np.ones(r.shape, dtype=bool)
-        blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0),
-                                        threads)
-    else:  # every sample casts: no masked copies of the rays
-        blocked = caster.occluded(origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3),
-                                  np.maximum(r - 2 * eps, 0).reshape(-1), threads).reshape(r.shape)
+    blocked, cos, v, _, _ = _shadow_rays(caster, points, normals, np.asarray(light_pos, dtype=np.float64), eps,
+                                         threads, front_only)
     # the geometric term of the point itself (not of the lifted origin): exact at the point
-    v = light_pos[None, None, :] - points
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    to_light = v / r[..., None]
-    cos = np.einsum("nsk,nsk->ns", to_light, normals)
-    g = np.where(blocked, 0.0, cos / (r * r + soft_radius**2))
+    r2 = v[0] * v[0]
+    r2 += v[1] * v[1]
+    r2 += v[2] * v[2]
+    r = np.sqrt(r2)
+    np.maximum(r, 1e-9, out=r)
+    cos /= r
+    r2 = np.square(r, out=r2)
+    r2 += soft_radius**2
+    cos /= r2
+    g = np.where(blocked, 0.0, cos)
     element, sample = np.nonzero(g)
     n, samples = g.shape
     gs = g[element, sample]
+    rs = r[element, sample]
+    direction = np.empty((len(gs), 3), dtype=np.float32)
+    for j in range(3):
+        direction[:, j] = -v[j][element, sample] / rs
     return SampleGeometry(
-        direction=(-to_light[element, sample]).astype(np.float32), g=np.abs(gs),
-        side=np.where(gs > 0, element, n + element), sides=2 * n, samples=samples,
+        direction=direction, g=np.abs(gs), side=np.where(gs > 0, element, n + element), sides=2 * n,
+        samples=samples,
     )
 
 
@@ -397,10 +437,32 @@ class Emitter:
     def sample(self, u: np.ndarray, v: np.ndarray, w: np.ndarray):
         """Points on the emitter, uniform by area, from uniform u (picks the triangle), v, w."""
         t = np.minimum(np.searchsorted(self.cdf, u), len(self.cdf) - 1)
-        su = np.sqrt(v)[..., None]
-        tri = self.tris[t]
-        w = w[..., None]
-        return (1 - su) * tri[..., 0, :] + su * (1 - w) * tri[..., 1, :] + su * w * tri[..., 2, :], t
+        su = np.sqrt(v)
+        weights = (1 - su, su * (1 - w), su * w)
+        # coordinate by coordinate from the corners' rows (arithmetic on (..., 3) arrays is slow)
+        corners = self.corner_rows
+        out = np.empty(t.shape + (3,))
+        for j in range(3):
+            c = weights[0] * corners[j].take(t)
+            c += weights[1] * corners[3 + j].take(t)
+            c += weights[2] * corners[6 + j].take(t)
+            out[..., j] = c
+        return out, t
+
+    @cached_property
+    def corner_rows(self) -> np.ndarray:
+        """The triangles' corners coordinate by coordinate (9, T): row 3·k + j is corner k's coordinate j."""
+        return np.ascontiguousarray(self.tris.reshape(-1, 9).T)
+
+    @cached_property
+    def normal_rows(self) -> np.ndarray:
+        """The triangles' unit normals coordinate by coordinate (3, T)."""
+        return np.ascontiguousarray(self.normals.T)
+
+    @cached_property
+    def radiance_luminance(self) -> np.ndarray:
+        """Luminance of each triangle's radiance (T,)."""
+        return luminance(self.radiance)
 
 
 def area_light_emitter(lamp: AreaLight, segments: int = 48) -> Emitter:
@@ -472,21 +534,29 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     g, s = points.shape[:2]
     uv = stratified_unit_square(rng, g, s)
     lpts, lt = emitter.sample(uv[..., 0].astype(np.float64), uv[..., 1].astype(np.float64), rng.random((g, s)))
-    side = np.sign(np.einsum("gsk,gsk->gs", lpts - points, normals))
-    origin = points + side[..., None] * normals * eps
-    v = lpts - origin
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    to_light = v / r[..., None]
-    cos_r = np.einsum("gsk,gsk->gs", to_light, normals)
-    cos_e = -np.einsum("gsk,gsk->gs", to_light, emitter.normals[lt])
-    cos_e = np.maximum(cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
-    visible = ~caster.occluded(origin.reshape(-1, 3), to_light.reshape(-1, 3),
-                               np.maximum(r - 2 * eps, 0).reshape(-1), threads=1).reshape(r.shape)
-    w = np.where(r < 10 * eps, 0.0, cos_e * cos_r / (r * r))  # signed by the receiver's side
-    near_pair = np.linalg.norm(points - emitter.centroid[lt], axis=-1) < NEAR_RADII * emitter.tri_radius[lt]
+    blocked, _, _, to_light, r = _shadow_rays(caster, points, normals, lpts, eps, threads=1)
+    visible = ~blocked
+    cos_r = to_light[0] * normals[..., 0]
+    cos_r += to_light[1] * normals[..., 1]
+    cos_r += to_light[2] * normals[..., 2]
+    emitter_normal = emitter.normal_rows
+    cos_e = to_light[0] * emitter_normal[0].take(lt)
+    cos_e += to_light[1] * emitter_normal[1].take(lt)
+    cos_e += to_light[2] * emitter_normal[2].take(lt)
+    cos_e = np.maximum(-cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
+    cos_r *= cos_e
+    cos_r /= r * r
+    w = np.where(r < 10 * eps, 0.0, cos_r)  # signed by the receiver's side
+    del cos_r, cos_e, to_light
+    # (point, emitter triangle) pairs nearer than NEAR_RADII of the triangle's radii, compared squared
+    centroid = emitter.centroid
+    gap = (points[..., 0] - centroid[:, 0].take(lt)) ** 2
+    gap += (points[..., 1] - centroid[:, 1].take(lt)) ** 2
+    gap += (points[..., 2] - centroid[:, 2].take(lt)) ** 2
+    near_pair = gap < (NEAR_RADII * emitter.tri_radius.take(lt)) ** 2
     near_pair |= all_near
-    radiance = emitter.radiance[lt]
-    lum = luminance(radiance)
+    radiance = [emitter.radiance[:, c].take(lt) for c in range(3)]
+    lum = emitter.radiance_luminance.take(lt)
     # closed form at the first analytic points of each group, for the triangles near each point
     na = 1 if same_point else min(s, analytic_points)
     p = points[:, :na].reshape(-1, 3)
@@ -510,7 +580,9 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     for k, sign in enumerate((1.0, -1.0)):
         ws = np.maximum(sign * w, 0.0)
         # far triangles: the paired points' estimate E = A · ⟨L cos cos / r² · V⟩ over samples on them
-        out[:, k] = total_area * np.mean((ws * visible * ~near_pair)[..., None] * radiance, axis=1)
+        far = ws * visible * ~near_pair
+        for c in range(3):
+            out[:, k, c] = total_area * np.mean(far * radiance[c], axis=1)
         if not len(pi):
             continue
         factor = polygon_factor_pairs(p[pi], sign * nrm[pi], emitter.tris[ti], PLANE_TOLERANCE * eps)

@@ -86,6 +86,30 @@ class Elements:
         return float(np.ptp(self.piece_tri.reshape(-1, 3), axis=0).max()) if len(self.piece_tri) else 0.0
 
     @functools.cached_property
+    def piece_cumulative_area(self) -> np.ndarray:
+        """0, then the running sum of the piece areas (P + 1,), in piece order (sample_elements picks
+        pieces by it)."""
+        return np.concatenate([[0.0], np.cumsum(self.piece_area)])
+
+    @functools.cached_property
+    def piece_corner_edges(self) -> np.ndarray:
+        """Each piece's first corner and two edges, a, b − a and c − b, coordinate by coordinate (9, P): row
+        3·k + j is vector k's coordinate j (sample_elements gathers them per sample point)."""
+        tri = self.piece_tri
+        return np.ascontiguousarray(np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1]], axis=1).T)
+
+    @functools.cached_property
+    def piece_corner_edges32(self) -> np.ndarray:
+        """``piece_corner_edges`` as float32 (the form-factor rays' origins)."""
+        return self.piece_corner_edges.astype(np.float32)
+
+    @functools.cached_property
+    def piece_normal_rows(self) -> np.ndarray:
+        """The pieces' unit normals as float32, coordinate by coordinate (3, P) (the form-factor tally
+        gathers one coordinate at a time)."""
+        return np.ascontiguousarray(self.piece_normal32.T)
+
+    @functools.cached_property
     def piece_normal32(self) -> np.ndarray:
         """The pieces' unit normals as float32 (P, 3), for the ray casters' hot loops."""
         return self.piece_normal.astype(np.float32)
@@ -435,28 +459,38 @@ def estimate_elements(scene: Scene, max_element_size: float) -> int:
     return estimate_light_mesh(scene, max_element_size)[0]
 
 
-def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray):
+def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=np.float64):
     """Uniform points on elements ``elem`` (M,) from unit-square samples ``uv`` (M, S, 2), stratified
     over the area of each element's pieces: u picks the piece (by area) and, rescaled within it, the
-    point, so a stratified pattern stays stratified. Returns points (M, S, 3) and pieces (M, S)."""
+    point, so a stratified pattern stays stratified. Returns points (M, S, 3) of ``dtype`` and pieces
+    (M, S). float64 by default (float32 weights put points ~1e-7 m off their plane: fine for ray origins
+    lifted off the surface, not for the closed forms of direct light)."""
     el = elements
-    uv = np.asarray(uv, dtype=np.float64)  # float32 weights would put points 1e-8 off their plane
-    cum = np.cumsum(el.piece_area)
-    before = np.concatenate([[0.0], cum])[el.piece_start[elem]]
-    target = before[:, None] + uv[..., 0] * el.area[elem][:, None]
-    piece = np.searchsorted(cum, target, side="right")
-    piece = np.clip(piece, el.piece_start[elem][:, None], el.piece_start[elem + 1][:, None] - 1)
+    cum = el.piece_cumulative_area  # (P + 1,): 0, then the running sum
+    start = el.piece_start[elem]
+    u = uv[..., 0].astype(np.float64)  # the piece is picked in float64: a float32 sum of 10^5 areas is too coarse
+    u *= el.area[elem][:, None]
+    u += cum[start][:, None]
+    piece = np.searchsorted(cum[1:], u, side="right")
+    np.clip(piece, start[:, None], el.piece_start[elem + 1][:, None] - 1, out=piece)
     a = el.piece_area[piece]
-    u = np.clip((target - (cum[piece] - a)) / a, 0.0, 1.0 - 1e-7)
-    su = np.sqrt(u)[..., None]
-    v = uv[..., 1:2]
-    # (1 − √u)·a + √u(1 − v)·b + √u·v·c = a + √u·((b − a) + v·(c − b)), from contiguous corner gathers
-    tri = el.piece_tri
-    points = (tri[:, 2] - tri[:, 1])[piece]
-    points *= v
-    points += (tri[:, 1] - tri[:, 0])[piece]
-    points *= su
-    points += tri[:, 0][piece]
+    u -= cum[piece + 1] - a
+    u /= a
+    np.clip(u, 0.0, 1.0 - 1e-7, out=u)
+    np.sqrt(u, out=u)
+    v = uv[..., 1].astype(dtype)
+    u = u.astype(dtype, copy=False)
+    # (1 − √u)·a + √u(1 − v)·b + √u·v·c = a + √u·((b − a) + v·(c − b)), coordinate by coordinate from
+    # gathers of (a, b − a, c − b) (arithmetic on (M, S, 3) arrays runs numpy's loops 3 values at a time)
+    corners = el.piece_corner_edges if dtype == np.float64 else el.piece_corner_edges32
+    points = np.empty(piece.shape + (3,), dtype=dtype)
+    for j in range(3):
+        c = corners[6 + j].take(piece)
+        c *= v
+        c += corners[3 + j].take(piece)
+        c *= u
+        c += corners[j].take(piece)
+        points[..., j] = c
     return points, piece
 
 

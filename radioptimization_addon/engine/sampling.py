@@ -5,6 +5,8 @@ Every function takes a ``numpy.random.Generator`` so results are deterministic f
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -17,11 +19,19 @@ def stratified_unit_square(rng: np.random.Generator, count: int, samples: int) -
     """
     m = int(np.ceil(np.sqrt(samples)))
     order = rng.permuted(np.broadcast_to(np.arange(m * m, dtype=np.int32), (count, m * m)), axis=1)[:, :samples]
-    gy, gx = np.divmod(order, m)
     jitter = rng.random((count, samples, 2), dtype=np.float32)
-    jitter[..., 0] += gx
-    jitter[..., 1] += gy
-    return jitter / np.float32(m)
+    jitter += _grid_cells(m).take(order, axis=0)  # the cells' corners (column, row): one gather
+    jitter /= np.float32(m)
+    return jitter
+
+
+@functools.lru_cache(maxsize=8)
+def _grid_cells(m: int) -> np.ndarray:
+    """(m², 2) float32 corners (column, row) of an m × m grid's cells, in row-major order (read-only)."""
+    row, column = np.divmod(np.arange(m * m), m)
+    cells = np.stack([column, row], axis=1).astype(np.float32)
+    cells.flags.writeable = False
+    return cells
 
 
 def points_on_triangles(tri: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -51,13 +61,21 @@ def orthonormal_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def cosine_directions(normals: np.ndarray, uv: np.ndarray, frames: tuple | None = None) -> np.ndarray:
     """Cosine-weighted directions (T, S, 3) about unit ``normals`` (T, 3) from samples ``uv`` (T, S, 2).
     ``frames``: ``orthonormal_frames(normals)`` when the caller has them (e.g. gathered per piece)."""
+    x, y, z = cosine_local(uv)
+    t1, t2 = orthonormal_frames(normals) if frames is None else frames
+    # coordinate by coordinate: arithmetic on (T, S, 3) arrays runs numpy's loops 3 values at a time
+    out = np.empty(x.shape + (3,), dtype=np.result_type(x, t1, normals))
+    for j in range(3):
+        c = x * t1[:, None, j]
+        c += y * t2[:, None, j]
+        c += z * normals[:, None, j]
+        out[..., j] = c
+    return out
+
+
+def cosine_local(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cosine-weighted directions from unit-square samples ``uv`` (..., 2) in a local frame whose z is the
+    normal: their coordinates x, y, z (...), each an array of uv's shape without its last axis."""
     r = np.sqrt(uv[..., 0])
     phi = 2.0 * np.pi * uv[..., 1]
-    x = r * np.cos(phi)
-    y = r * np.sin(phi)
-    z = np.sqrt(np.clip(1.0 - uv[..., 0], 0.0, 1.0))
-    t1, t2 = orthonormal_frames(normals) if frames is None else frames
-    out = x[..., None] * t1[:, None]
-    out += y[..., None] * t2[:, None]
-    out += z[..., None] * normals[:, None]
-    return out
+    return r * np.cos(phi), r * np.sin(phi), np.sqrt(np.clip(1.0 - uv[..., 0], 0.0, 1.0))
