@@ -33,7 +33,10 @@ class RayCaster:
         self._build(progress)
 
     def _build(self, progress=None):
-        self.scene = rtcore_scene.EmbreeScene()
+        # Embree's robust mode (embreex's default) is ~15% slower per ray; without it, measured on the
+        # living room's 201k pieces, 1 ray in 9,000 meets a different piece at a shared edge (the same
+        # element mostly) and 1 in 1.6 M slips through an edge: far below the rays' own sampling noise.
+        self.scene = rtcore_scene.EmbreeScene(robust=False)
         self._mesh = TriangleMesh(self.scene, self.triangles)
         self._count_lock = threading.Lock()
         if progress:
