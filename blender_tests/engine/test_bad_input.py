@@ -1,5 +1,9 @@
 """Bad scenes give zeros, warnings or a clear InputError — never NaN or a traceback."""
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +97,7 @@ def test_memory_guard_compares_the_estimate_with_the_available_memory(monkeypatc
     r = radiosity
     nnz = n * 128 * r.NONZEROS_PER_ELEMENT_RAY
     parts = r.BYTES_PER_PIECE * pieces + r.BYTES_PER_NONZERO * nnz + r.BYTES_PER_SOURCE_ELEMENT * n
+    parts += r.BYTES_PER_THREAD_ELEMENT * (r.default_threads() - 1) * n  # threads: one per core by default
     assert need == pytest.approx(r.MEMORY_BASE_GB + parts / 1e9)
     monkeypatch.setattr(radiosity, "available_memory_gb", lambda: need * 0.9)
     build = count_calls(radiosity, "build_elements")
@@ -105,8 +110,42 @@ def test_memory_guard_compares_the_estimate_with_the_available_memory(monkeypatc
     monkeypatch.setattr(radiosity, "available_memory_gb", lambda: need * 1.1)
     radiosity.check_memory(n, settings, 1, pieces)  # fits: no error
     # A row of F has at most 2N non-zeros, whatever the rays: tiny scenes with many rays are not refused.
-    assert radiosity.estimated_memory_gb(10, Settings(rays_per_side=10**6), 1) == pytest.approx(
+    assert radiosity.estimated_memory_gb(10, Settings(rays_per_side=10**6, threads=1), 1) == pytest.approx(
         r.MEMORY_BASE_GB + (r.BYTES_PER_NONZERO * 2 * 10 * 2 * 10 + r.BYTES_PER_SOURCE_ELEMENT * 10) / 1e9)
+
+
+MEMORY_PROBE = """
+import json, resource, sys
+sys.path.insert(0, sys.argv[1])
+from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb
+from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
+meshes = shapes.room_walls((12.0, 8.0, 3.0), 0.6)
+meshes += [shapes.box(f"Desk {k}", (x - 0.8, y - 0.4, 0.72), (x + 0.8, y + 0.4, 0.75), 0.5)
+           for k, (x, y) in enumerate((x, y) for y in (2.0, 5.5) for x in (2.5, 6.0, 9.5))]
+lamps = [PointLight(f"Lamp {i}", (x, y, 2.8), 80.0) for i, (x, y) in
+         enumerate((x, y) for y in (2.0, 4.0, 6.0) for x in (2.0, 4.7, 7.3, 10.0))]
+spots = [SpotLight("Spot", (0.5, 4.0, 2.8), (1, 0, -1), flux=100.0, exponent=8.0)]
+settings = Settings(max_element_size=0.26, threads=int(sys.argv[2]))
+model = RadiosityModel(Scene(meshes=meshes, point_lights=lamps, spot_lights=spots), settings)
+model.solve()
+el = model.elements
+print(json.dumps({"elements": el.count, "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9,
+                  "estimate_gb": estimated_memory_gb(el.count, settings, len(model.sources), el.piece_count)}))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in kB is Linux's")
+@pytest.mark.parametrize("threads", [1, 4])
+def test_memory_estimate_is_within_20_percent_of_a_fresh_process_peak(threads):
+    """The estimate the guard refuses by, against the peak RSS of a fresh process that builds and solves
+    a ~20k-element office (bench_engine's) with 1 and with 4 threads (the per-thread term)."""
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(root), str(threads)], capture_output=True,
+                         text=True, check=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["elements"] > 15_000
+    assert got["estimate_gb"] == pytest.approx(got["peak_gb"], rel=0.2), got
 
 
 def test_available_memory_is_read_from_the_os():

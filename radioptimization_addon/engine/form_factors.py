@@ -25,7 +25,8 @@ from .meshing import Elements, sample_elements
 from .raycast import RayCaster
 from .sampling import cosine_directions, orthonormal_frames, stratified_unit_square
 
-RAYS_PER_CHUNK = 1 << 19
+RAYS_PER_CHUNK = 1 << 19  # rays per chunk of sides: each chunk its own generator
+RAYS_PER_BLOCK = 1 << 17  # rays sampled, cast and tallied at once within a chunk (~15 MB of arrays)
 
 
 def ray_offset(elements: Elements) -> float:
@@ -73,23 +74,31 @@ def form_factors(
     chunk = max(1, RAYS_PER_CHUNK // k)
     starts = list(range(0, len(rows), chunk))
 
-    def tally(index: int):
-        sides = rows[starts[index]:starts[index] + chunk]
-        rng = np.random.default_rng([seed, int(sides[0])])
+    def cast(sides, uv_origin, uv_direction):
         m = len(sides)
-        # Stratify origins and directions independently; strata are paired in random order.
-        origins, piece = sample_elements(elements, sides % n, stratified_unit_square(rng, m, k), np.float32)
+        origins, piece = sample_elements(elements, sides % n, uv_origin, np.float32)
         ray_piece = piece.reshape(-1)
         ray_piece += pieces_total * np.repeat(sides >= n, k)
         frame = np.take(frames, ray_piece, axis=0)
         del piece, ray_piece
-        dirs = cosine_directions(frame[:, 6:], stratified_unit_square(rng, m, k).reshape(-1, 1, 2),
+        dirs = cosine_directions(frame[:, 6:], uv_direction.reshape(-1, 1, 2),
                                  (frame[:, :3], frame[:, 3:6])).reshape(-1, 3)
         origins = origins.reshape(-1, 3)
         for j in range(3):  # lifted off the surface along the side's normal
             origins[:, j] += eps * frame[:, 6 + j]
         del frame
         return _tally_hits(elements, caster, origins, dirs, m, k, dtype)
+
+    def tally(index: int):
+        sides = rows[starts[index]:starts[index] + chunk]
+        rng = np.random.default_rng([seed, int(sides[0])])
+        m = len(sides)
+        # Stratify origins and directions independently; strata are paired in random order.
+        uv_origin, uv_direction = stratified_unit_square(rng, m, k), stratified_unit_square(rng, m, k)
+        # the chunk's rays cast in blocks: the same rays and tallies, a quarter of the arrays per thread
+        step = max(1, RAYS_PER_BLOCK // k)
+        parts = [cast(sides[a:a + step], uv_origin[a:a + step], uv_direction[a:a + step]) for a in range(0, m, step)]
+        return tuple(np.concatenate(p) for p in zip(*parts, strict=True))
 
     return _assemble(caster, tally, len(starts), ns, progress)
 

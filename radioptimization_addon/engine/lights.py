@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import light_units
-from .meshing import Elements, sample_elements, sum_rows
+from .meshing import Elements, piece_corner_rows, sample_elements, sum_rows
 from .photometry import luminance
 from .raycast import RayCaster
 from .sampling import stratified_unit_square
@@ -110,9 +110,10 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
     n = elements.count
     uv = stratified_unit_square(rng, n, samples)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
+    corners = piece_corner_rows(elements)
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
-        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
+        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b], corners=corners)
         np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
         if progress is not None:
             progress(b / n)

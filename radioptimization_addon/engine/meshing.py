@@ -92,16 +92,9 @@ class Elements:
         return np.concatenate([[0.0], np.cumsum(self.piece_area)])
 
     @functools.cached_property
-    def piece_corner_edges(self) -> np.ndarray:
-        """Each piece's first corner and two edges, a, b − a and c − b, coordinate by coordinate (9, P): row
-        3·k + j is vector k's coordinate j (sample_elements gathers them per sample point)."""
-        tri = self.piece_tri
-        return np.ascontiguousarray(np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1]], axis=1).T)
-
-    @functools.cached_property
-    def piece_corner_edges32(self) -> np.ndarray:
-        """``piece_corner_edges`` as float32 (the form-factor rays' origins)."""
-        return self.piece_corner_edges.astype(np.float32)
+    def piece_corner_rows32(self) -> np.ndarray:
+        """``piece_corner_rows`` in float32, kept (the form-factor rays' origins, every chunk)."""
+        return piece_corner_rows(self).astype(np.float32)
 
     @functools.cached_property
     def piece_normal_rows(self) -> np.ndarray:
@@ -459,12 +452,21 @@ def estimate_elements(scene: Scene, max_element_size: float) -> int:
     return estimate_light_mesh(scene, max_element_size)[0]
 
 
-def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=np.float64):
+def piece_corner_rows(elements: Elements) -> np.ndarray:
+    """Each piece's first corner and two edges, a, b − a and c − b, coordinate by coordinate (9, P) float64:
+    row 3·k + j is vector k's coordinate j (what sample_elements gathers per sample point)."""
+    tri = elements.piece_tri
+    return np.ascontiguousarray(np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1]], axis=1).T)
+
+
+def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=np.float64,
+                    corners: np.ndarray | None = None):
     """Uniform points on elements ``elem`` (M,) from unit-square samples ``uv`` (M, S, 2), stratified
     over the area of each element's pieces: u picks the piece (by area) and, rescaled within it, the
     point, so a stratified pattern stays stratified. Returns points (M, S, 3) of ``dtype`` and pieces
     (M, S). float64 by default (float32 weights put points ~1e-7 m off their plane: fine for ray origins
-    lifted off the surface, not for the closed forms of direct light)."""
+    lifted off the surface, not for the closed forms of direct light). ``corners``: piece_corner_rows,
+    when the caller places many chunks (float32 keeps its own)."""
     el = elements
     cum = el.piece_cumulative_area  # (P + 1,): 0, then the running sum
     start = el.piece_start[elem]
@@ -482,7 +484,8 @@ def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=
     u = u.astype(dtype, copy=False)
     # (1 − √u)·a + √u(1 − v)·b + √u·v·c = a + √u·((b − a) + v·(c − b)), coordinate by coordinate from
     # gathers of (a, b − a, c − b) (arithmetic on (M, S, 3) arrays runs numpy's loops 3 values at a time)
-    corners = el.piece_corner_edges if dtype == np.float64 else el.piece_corner_edges32
+    if corners is None:  # float64 rows are not kept: 72 bytes per piece
+        corners = piece_corner_rows(el) if dtype == np.float64 else el.piece_corner_rows32
     points = np.empty(piece.shape + (3,), dtype=dtype)
     for j in range(3):
         c = corners[6 + j].take(piece)

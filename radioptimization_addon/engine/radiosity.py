@@ -22,7 +22,7 @@ from .form_factors import form_factors, ray_offset
 from .lights import Source, build_sources
 from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_light_mesh
 from .photometry import illuminance_lx, luminance_cd_m2
-from .raycast import RayCaster
+from .raycast import RayCaster, default_threads
 from .scene import Scene
 from .solver import SolutionSpan, SolveInfo, Transport
 
@@ -48,23 +48,30 @@ class Settings:
 
 
 # Peak memory of building and solving a model: peak RSS of a fresh process, fitted over
-# scripts/bench_engine.py's offices (2k, 20k, 100k elements) and scripts/bench_scale.py's (10k, 200k, 1M
-# triangles); README: estimate against the measured peak, within 20% on each.
-MEMORY_BASE_GB = 0.15  # interpreter, numpy/scipy/embree and the scene's own arrays at small sizes
-BYTES_PER_PIECE = 600  # piece arrays, Embree's copy and BVH, sample points
-BYTES_PER_NONZERO = 42  # F (float32 while built, float64 blocks), Fᵀ, and the assembly's index arrays
+# scripts/bench_engine.py's offices (2k, 20k, 100k elements), scripts/bench_scale.py's (10k, 200k, 1M
+# triangles) and scripts/bench_living_room.py's room (15.7k and 67k elements), with 1, 2, 4 and 8 threads;
+# README: estimate against the measured peak, within 15% on each.
+MEMORY_BASE_GB = 0.13  # interpreter, numpy/scipy/embree and a form-factor chunk's arrays
+BYTES_PER_PIECE = 800  # the scene's triangles, piece arrays, Embree's copy and BVH, sampling's float32 corners
+BYTES_PER_NONZERO = 28  # F (float32 while built, float64 blocks), Fᵀ, and the assembly's index arrays
 NONZEROS_PER_ELEMENT_RAY = 0.93  # form-factor non-zeros per element per ray of a side (measured 0.74–0.97)
-BYTES_PER_SOURCE_ELEMENT = 75  # each source's irradiance per unit strength on both sides, its samples
+BYTES_PER_SOURCE_ELEMENT = 120  # each source's irradiance per unit strength on both sides, its samples
+# each thread beyond the first: its own point light's shadow rays (per element) and what its allocator
+# keeps; measured 17–52 MB per thread on 16k–67k elements
+BYTES_PER_THREAD_ELEMENT = 900
 
 
 def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
     """Peak memory of building and solving a model, in GB (10^9 bytes): a fixed base, the pieces (true
     triangles), the form-factor matrix (about NONZEROS_PER_ELEMENT_RAY · rays_per_side non-zeros per
-    element, whatever share of the sides light reaches; a side's row has at most 2N) and per-source
-    arrays. Fitted on scripts/bench_engine.py's and scripts/bench_scale.py's offices (README)."""
+    element, whatever share of the sides light reaches; a side's row has at most 2N), per-source arrays
+    and each thread's working arrays (settings.threads, by default one per core). Fitted on
+    scripts/bench_engine.py's, scripts/bench_scale.py's and scripts/bench_living_room.py's scenes (README)."""
     elements = int(elements)
     nnz = elements * min(int(settings.rays_per_side) * NONZEROS_PER_ELEMENT_RAY, 4 * elements)
-    total = int(pieces) * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO + int(sources) * elements * BYTES_PER_SOURCE_ELEMENT
+    threads = int(settings.threads or default_threads())
+    total = (int(pieces) * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO
+             + int(sources) * elements * BYTES_PER_SOURCE_ELEMENT + (threads - 1) * elements * BYTES_PER_THREAD_ELEMENT)
     return MEMORY_BASE_GB + total / 1e9
 
 
