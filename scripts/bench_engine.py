@@ -88,7 +88,7 @@ def run_engine(target: int, seed: int = 0) -> dict:
         "solve_iterations": sol.info.iterations,
         "total_s": build + solve,
         "ff_nnz": model.form_factor_nnz,
-        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9,  # KiB -> 10^9 B
         "estimated_gb": estimate_gb,
         "element_radiance": element_radiance.tolist() if target <= 5000 else None,
     }

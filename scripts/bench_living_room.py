@@ -109,7 +109,7 @@ def main(argv=None):
     sol = model.solve()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     el = model.elements
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9  # KiB -> GB (10^9 bytes, as the estimate)
     stages = ", ".join(f"{k} {v:.1f}/{model.cpu_seconds.get(k, 0):.1f}" for k, v in model.seconds.items())
     print(f"cores: {len(os.sched_getaffinity(0))}; living room: {triangles:,} triangles, {el.count:,} elements "
           f"(max_element_size {args.element_size:g} m), {model.n_active:,} active sides, "

@@ -175,7 +175,7 @@ def run_one(size: str, corners: bool, seed: int = 0, radiance: bool = False, sen
     model.seconds["corners"], model.cpu_seconds["corners"] = time.perf_counter() - t1, time.process_time() - c1
     total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
     el = model.elements
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB: the model's own peak
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9  # KiB -> GB (10^9 B): the model's own peak
     sensor_seconds = {}
     for count in sensors:  # work-plane sensors at random points 0.76 m above the floor, facing up
         rng = np.random.default_rng(count)

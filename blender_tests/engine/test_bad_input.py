@@ -97,7 +97,7 @@ def test_memory_guard_compares_the_estimate_with_the_available_memory(monkeypatc
     r = radiosity
     nnz = n * 128 * r.NONZEROS_PER_ELEMENT_RAY
     parts = r.BYTES_PER_PIECE * pieces + r.BYTES_PER_NONZERO * nnz + r.BYTES_PER_SOURCE_ELEMENT * n
-    parts += r.BYTES_PER_THREAD_ELEMENT * (r.default_threads() - 1) * n  # threads: one per core by default
+    parts += (r.default_threads() - 1) * (r.BYTES_PER_THREAD + r.BYTES_PER_THREAD_ELEMENT * n)  # one thread per core
     assert need == pytest.approx(r.MEMORY_BASE_GB + parts / 1e9)
     monkeypatch.setattr(radiosity, "available_memory_gb", lambda: need * 0.9)
     build = count_calls(radiosity, "build_elements")

@@ -49,16 +49,17 @@ class Settings:
 
 # Peak memory of building and solving a model: peak RSS of a fresh process, fitted over
 # scripts/bench_engine.py's offices (2k, 20k, 100k elements), scripts/bench_scale.py's (10k, 200k, 1M
-# triangles) and scripts/bench_living_room.py's room (15.7k and 67k elements), with 1, 2, 4 and 8 threads;
-# README: estimate against the measured peak, within 15% on each.
-MEMORY_BASE_GB = 0.13  # interpreter, numpy/scipy/embree and a form-factor chunk's arrays
-BYTES_PER_PIECE = 800  # the scene's triangles, piece arrays, Embree's copy and BVH, sampling's float32 corners
+# triangles) and scripts/bench_living_room.py's room (15.7k and 67k elements), with 1, 2, 4 and 8 threads:
+# within 13% on each of the 21 runs (README).
+MEMORY_BASE_GB = 0.11  # interpreter, numpy/scipy/embree, one thread's form-factor block
+BYTES_PER_PIECE = 830  # the scene's triangles, piece arrays, Embree's copy and BVH, sampling's float32 corners
 BYTES_PER_NONZERO = 28  # F (float32 while built, float64 blocks), Fᵀ, and the assembly's index arrays
 NONZEROS_PER_ELEMENT_RAY = 0.93  # form-factor non-zeros per element per ray of a side (measured 0.74–0.97)
-BYTES_PER_SOURCE_ELEMENT = 120  # each source's irradiance per unit strength on both sides, its samples
-# each thread beyond the first: its own point light's shadow rays (per element) and what its allocator
-# keeps; measured 17–52 MB per thread on 16k–67k elements
-BYTES_PER_THREAD_ELEMENT = 900
+BYTES_PER_SOURCE_ELEMENT = 135  # each source's irradiance per unit strength on both sides, its samples
+# each thread beyond the first: its form-factor block, its point light's shadow rays (per element) and
+# what its allocator keeps (measured 7-50 MB per thread on 2k-85k elements)
+BYTES_PER_THREAD = 6_000_000
+BYTES_PER_THREAD_ELEMENT = 450
 
 
 def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1, pieces: int = 0) -> float:
@@ -71,7 +72,8 @@ def estimated_memory_gb(elements: int, settings: Settings, sources: int = 1, pie
     nnz = elements * min(int(settings.rays_per_side) * NONZEROS_PER_ELEMENT_RAY, 4 * elements)
     threads = int(settings.threads or default_threads())
     total = (int(pieces) * BYTES_PER_PIECE + nnz * BYTES_PER_NONZERO
-             + int(sources) * elements * BYTES_PER_SOURCE_ELEMENT + (threads - 1) * elements * BYTES_PER_THREAD_ELEMENT)
+             + int(sources) * elements * BYTES_PER_SOURCE_ELEMENT
+             + (threads - 1) * (BYTES_PER_THREAD + elements * BYTES_PER_THREAD_ELEMENT))
     return MEMORY_BASE_GB + total / 1e9
 
 
