@@ -115,7 +115,7 @@ def test_memory_guard_compares_the_estimate_with_the_available_memory(monkeypatc
 
 
 MEMORY_PROBE = """
-import json, resource, sys
+import json, sys
 sys.path.insert(0, sys.argv[1])
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings, estimated_memory_gb
@@ -130,16 +130,18 @@ settings = Settings(max_element_size=0.26, threads=int(sys.argv[2]))
 model = RadiosityModel(Scene(meshes=meshes, point_lights=lamps, spot_lights=spots), settings)
 model.solve()
 el = model.elements
-print(json.dumps({"elements": el.count, "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9,
+# this process's own peak: VmHWM (ru_maxrss keeps the parent's peak across exec)
+peak_kib = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps({"elements": el.count, "peak_gb": peak_kib * 1024 / 1e9,
                   "estimate_gb": estimated_memory_gb(el.count, settings, len(model.sources), el.piece_count)}))
 """
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in kB is Linux's")
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="the peak RSS is read from Linux's /proc")
 @pytest.mark.parametrize("threads", [1, 4])
 def test_memory_estimate_is_within_20_percent_of_a_fresh_process_peak(threads):
     """The estimate the guard refuses by, against the peak RSS of a fresh process that builds and solves
-    a ~20k-element office (bench_engine's) with 1 and with 4 threads (the per-thread term)."""
+    a 17k-element office (bench_engine's) with 1 and with 4 threads (the per-thread term)."""
     root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(root), str(threads)], capture_output=True,
                          text=True, check=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
