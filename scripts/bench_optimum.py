@@ -15,6 +15,11 @@ objective and the start that found it, the gap (default − best) / |best|, whet
 goal (within 1%), its power and the luminance ratio of the room's surfaces. Then, per study, the spread
 of the default's objective across seeds. Targets (issue 15): gap ≤ 2%, conference default ≤ 40 s on 2
 cores, spread ≤ 1%.
+
+``--cross`` then evaluates every seed's default design on every seed's model (no optimization) and prints,
+per design, the spread of its objective over the models: the model's own noise at a fixed design (its
+direct-light samples and form-factor rays), which bounds how closely the defaults of different seeds can
+agree.
 """
 
 from __future__ import annotations
@@ -104,6 +109,28 @@ def luminance_ratio(model, result) -> float:
     return float(lum[ok].max() / (a @ lum[ok] / a.sum()))
 
 
+def cross_evaluate(name: str, problems: dict, designs: dict) -> None:
+    """Each seed's default design evaluated on every seed's model: a row per design, its objective on
+    each model (* where a goal misses by more than 1%), its spread over the models (% of |mean|) and the
+    largest spread of a goal's achieved value (a goal-bound design moves with it)."""
+    noise, goal_noise = [], []
+    for s, x in designs.items():
+        evs = [problems[m].evaluate(x) for m in problems]
+        values = np.array([ev.objective for ev in evs])
+        spread = (values.max() - values.min()) / max(abs(values.mean()), 1e-12)
+        noise.append(spread)
+        achieved = np.array([ev.goal_exact for ev in evs])  # (models, goals)
+        goal_spread = float(np.max((achieved.max(0) - achieved.min(0)) / np.maximum(np.abs(achieved.mean(0)), 1e-12),
+                                   initial=0.0))
+        goal_noise.append(goal_spread)
+        cells = "  ".join(f"{v:+.4f}{'' if ev.goals_met else '*'}" for v, ev in zip(values, evs, strict=True))
+        print(f"{name:12s} design of seed {s} on the models of seeds {list(problems)}: {cells}  "
+              f"spread {100 * spread:.2f}%, goals' achieved values {100 * goal_spread:.2f}%", flush=True)
+    print(f"{name:12s} the model's own noise at a fixed design: objective spread {100 * min(noise):.2f}-"
+          f"{100 * max(noise):.2f}% (median {100 * float(np.median(noise)):.2f}%), goals' achieved values up to "
+          f"{100 * max(goal_noise):.2f}%", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--studies", nargs="+", default=["clear", "private", "open_office", "cornell_box", "bench"])
@@ -111,6 +138,8 @@ def main() -> int:
     ap.add_argument("--search-starts", type=int, default=32)
     ap.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     ap.add_argument("--json", help="write the rows to this file")
+    ap.add_argument("--cross", action="store_true",
+                    help="evaluate each seed's default design on every seed's model (the model's own noise)")
     ap.add_argument("--best-from", nargs="+", default=[], metavar="JSON",
                     help="earlier --json files: their search's best (same study and seed) is the reference "
                          "when this run searches less (the default can be re-measured without the search)")
@@ -126,6 +155,7 @@ def main() -> int:
           f"{OptimizerOptions().method}, {OptimizerOptions().multi_start} starts", flush=True)
     for name, scene_of, design in studies(args.studies):
         scene = scene_of()
+        problems, designs = {}, {}  # per seed: its problem and its default's x (--cross)
         for seed in args.seeds:
             d = design.with_settings(seed=seed)
             if args.workers is not None:
@@ -136,6 +166,8 @@ def main() -> int:
             t1 = time.perf_counter()
             default = driver.optimize()
             seconds = time.perf_counter() - t1
+            if args.cross:
+                problems[seed], designs[seed] = problem, default.x
             row = {"study": name, "seed": seed, "elements": int(driver.model.elements.count),
                    "default": default.objective, "seconds": seconds, "setup_seconds": t1 - t0,
                    "feasible": default.feasible,
@@ -164,6 +196,8 @@ def main() -> int:
         if len(values) > 1:
             spread = (max(values) - min(values)) / max(abs(np.mean(values)), 1e-12)
             print(f"{name:12s} spread of the default over seeds {args.seeds}: {100 * spread:.2f}%", flush=True)
+        if args.cross and len(problems) > 1:
+            cross_evaluate(name, problems, designs)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
