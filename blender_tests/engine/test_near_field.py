@@ -9,9 +9,11 @@ import pytest
 
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.lights import polygon_factor
+from radioptimization_addon.engine.problem import with_beam_bounds
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
-from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene
+from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight
 from radioptimization_addon.engine.sensors import corner_light, corner_radiance, corner_sensors, shared_sensors
+from radioptimization_addon.engine.spec import parse_sections
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_form_factors import parallel_rectangles, perpendicular_rectangles  # noqa: E402  (the catalogue)
@@ -156,3 +158,58 @@ def test_written_corner_colours_next_to_an_emissive_strip_within_2_percent():
     value_at_sensor = np.zeros(len(points))
     value_at_sensor[sensor] = got[corners]
     np.testing.assert_allclose(value_at_sensor[near], expect, rtol=0.02)
+
+
+def dense_spot_means(elements, position, axis, exponent, k=24):
+    """Each element's mean of a cos^n spot's irradiance per unit flux, (n+1)/(2π) cos^n φ cos θ / r²,
+    by the midpoint rule on k² sub-triangles of every piece (independent of the engine's sampling)."""
+    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+    keep = i + j < k
+    # centroids of the "upward" sub-triangles (i + j < k) and of the "downward" ones (i + j < k − 1)
+    up = np.stack([(i[keep] + 1 / 3) / k, (j[keep] + 1 / 3) / k], axis=1)
+    down_keep = i + j < k - 1
+    down = np.stack([(i[down_keep] + 2 / 3) / k, (j[down_keep] + 2 / 3) / k], axis=1)
+    bary = np.vstack([up, down])  # k² equal-area points (weights a, b of corners 1, 2)
+    tri = elements.piece_tri
+    pts = (tri[:, None, 0] + bary[None, :, :1] * (tri[:, None, 1] - tri[:, None, 0])
+           + bary[None, :, 1:] * (tri[:, None, 2] - tri[:, None, 0]))
+    v = pts - position
+    r = np.linalg.norm(v, axis=-1)
+    d = v / r[..., None]
+    cos_n = np.maximum(d @ axis, 0.0) ** exponent
+    cos_t = np.abs(np.einsum("pmk,pk->pm", d, elements.piece_normal))
+    per_piece = ((exponent + 1) / (2 * np.pi) * cos_n * cos_t / r**2).mean(axis=1) * elements.piece_area
+    return np.bincount(elements.piece_element, weights=per_piece, minlength=elements.count) / elements.area
+
+
+@pytest.mark.parametrize(("exponent", "height"), [(60.0, 1.0), (20.0, 0.5), (5.0, 0.3)])
+def test_a_narrow_spot_over_a_floor_is_resolved_on_every_element_whatever_the_seed(exponent, height):
+    """A cos^n spot over a black floor of 0.3 m elements: every element's mean within 1.5% of the
+    brightest element's, against a dense midpoint rule, at seeds 0-2. Four samples per element were
+    9-26% off where the pool is smaller than an element (and an optimizer used the seed whose samples
+    missed it)."""
+    floor = shapes.quad("Floor", [[0, 0, 0], [3, 0, 0], [3, 3, 0], [0, 3, 0]], reflectance=0.0)
+    axis = np.array([0.1, 0.05, -1.0]) / np.linalg.norm([0.1, 0.05, -1.0])
+    spot = SpotLight("Spot", (1.37, 1.52, height), axis, flux=1.0, exponent=exponent)
+    for seed in (0, 1, 2):
+        model = RadiosityModel(Scene(meshes=[floor], spot_lights=[spot]), Settings(max_element_size=0.3, seed=seed))
+        ref = dense_spot_means(model.elements, spot.position, axis, exponent)
+        got = model.sources[0].unit[: model.elements.count, 0]
+        assert np.max(np.abs(got - ref)) <= 0.015 * ref.max(), seed
+
+
+def test_a_spot_whose_exponent_is_free_is_resolved_up_to_its_max():
+    """A wide spot (n = 2) whose exponent a study may raise to 60: the model, built for the study
+    (with_beam_bounds), resolves the n = 60 beam too (cosn_unit at n = 60, as the optimizer asks it)."""
+    floor = shapes.quad("Floor", [[0, 0, 0], [3, 0, 0], [3, 3, 0], [0, 3, 0]], reflectance=0.0)
+    axis = np.array([0.0, 0.0, -1.0])
+    scene = Scene(meshes=[floor], spot_lights=[SpotLight("Spot", (1.37, 1.52, 1.0), axis, flux=1.0, exponent=2.0)])
+    design = parse_sections([{"object": "Spot", "variable": "exponent", "min": 1, "max": 60}],
+                            [{"term": "power", "sense": "min"}], [])
+    bounded = with_beam_bounds(design, scene)
+    assert bounded.spot_lights[0].max_exponent == 60.0 and scene.spot_lights[0].max_exponent == 0.0
+    assert with_beam_bounds(design, bounded) is bounded  # already bounded: the same scene (and model key)
+    model = RadiosityModel(bounded, Settings(max_element_size=0.3))
+    ref = dense_spot_means(model.elements, bounded.spot_lights[0].position, axis, 60.0)
+    got = model.sources[0].cosn_unit(axis, 60.0)[: model.elements.count]
+    assert np.max(np.abs(got - ref)) <= 0.015 * ref.max()

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..engine.errors import InputError, LimitError
 from ..engine.meshing import estimate_elements
-from ..engine.problem import DesignProblem, check_scene
+from ..engine.problem import DesignProblem, check_scene, with_beam_bounds
 from ..engine.radiosity import RadiosityModel, Settings
 from . import preferences
 from .extract import COSN_PROPERTY, emission_strength_input, extract_scene
@@ -80,7 +80,8 @@ def gather(context, optimize: bool = False) -> Job:
         check_scene(problem, scene)
     except InputError as exc:
         raise InputError(f"Invalid setup: {panel_words(str(exc), problem.free, rows, problem.terms)}") from None
-    return Job(bscene.name, scene, settings, problem, list(warnings), rows, raw_strengths(bscene, scene))
+    return Job(bscene.name, with_beam_bounds(problem, scene), settings, problem, list(warnings), rows,
+               raw_strengths(bscene, scene))
 
 
 # ------------------------------------------------------------------------ Blender values of the sources

@@ -177,7 +177,8 @@ def build_sources(
     points = _sample_points(elements, samples, rng)
     emissive = [(oid, m) for oid, m in enumerate(scene.meshes) if m.is_emissive]
     lamps = [(partial(_point_source, elements=elements), lamp) for lamp in scene.point_lights]
-    lamps += [(_spot_source, lamp) for lamp in scene.spot_lights]
+    lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k]), lamp)
+              for k, lamp in enumerate(scene.spot_lights)]
     area_work = 2 * area_samples
     placing = area_samples if (scene.area_lights or emissive) else 0  # the area sources' sample points
     total = max(1, len(lamps) * samples + placing + (len(scene.area_lights) + len(emissive)) * area_work)
@@ -269,8 +270,64 @@ def _exact_near_point(h: np.ndarray, geo: SampleGeometry, points, elements: Elem
     h[sides] = exact[sides] * visible[sides]
 
 
-def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False) -> Source:
+def beam_half_angle(exponent: float) -> float:
+    """The half-intensity half-angle of a cos^n beam (radians): cos^n θ = 1/2."""
+    return float(np.arccos(0.5 ** (1.0 / max(float(exponent), 1e-9))))
+
+
+def beam_sample_counts(lamp: SpotLight, elements: Elements, base: int) -> np.ndarray:
+    """Sample points per element (N,) that resolve a spot's narrowest beam (its exponent, a Blender
+    cone's cos^n twin, or ``lamp.max_exponent``, what a study may set): an element subtending angle α from the lamp gets
+    (α / δ)² samples, δ its half-intensity angle over BEAM_SAMPLES_PER_HALF_WIDTH, rounded up to the
+    base count or a count of BEAM_SAMPLE_COUNTS (capped at the largest). Four samples on a 0.3 m element
+    1 m under an n = 60 spot (an 18° beam) are ±25% from one ray seed to the next, and an optimizer finds
+    the seed whose samples miss the pool (a ceiling cap met on one seed's model, 40% over on another's)."""
+    own = (lamp.exponent if lamp.model == "cosn"
+           else light_units.cosn_exponent_for_cone(lamp.spot_size, lamp.spot_blend))  # a cone's cos^n twin
+    delta = beam_half_angle(max(own, lamp.max_exponent)) / BEAM_SAMPLES_PER_HALF_WIDTH
+    radius = np.sqrt(elements.area / np.pi)
+    d = np.linalg.norm(elements.centroid - lamp.position, axis=1)
+    alpha = 2.0 * radius / np.maximum(d - radius, radius)  # the element's angular size (an upper bound)
+    counts = np.array([base, *[c for c in BEAM_SAMPLE_COUNTS if c > base]])
+    need = (alpha / delta) ** 2
+    return counts[np.minimum(np.searchsorted(counts, need), len(counts) - 1)]
+
+
+def _merged_geometry(base: SampleGeometry, n: int, parts: list[tuple[np.ndarray, SampleGeometry]]) -> SampleGeometry:
+    """``base`` (S samples per element on all n elements) with the elements of each part (element
+    indices, their own geometry at S' samples each) replaced: a part's samples weigh S / S' (so that
+    per_side's mean over S still is each side's mean), and base samples of those elements dropped."""
+    replaced = np.zeros(n, dtype=bool)
+    for el, _ in parts:
+        replaced[el] = True
+    keep = ~replaced[base.side % n]
+    direction, g, side = [base.direction[keep]], [base.g[keep]], [base.side[keep]]
+    for el, geo in parts:
+        local = geo.side % len(el)
+        direction.append(geo.direction)
+        g.append(geo.g * (base.samples / geo.samples))
+        side.append(el[local] + np.where(geo.side >= len(el), n, 0))
+    return SampleGeometry(direction=np.concatenate(direction), g=np.concatenate(g), side=np.concatenate(side),
+                          sides=2 * n, samples=base.samples)
+
+
+def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False,
+                 elements: Elements | None = None, seed=None) -> Source:
+    """``elements`` (with ``points`` on them): the spot's beam is resolved on each element
+    (beam_sample_counts; more samples, seeded by ``seed``, where the base points would not resolve
+    it). Without: points are points (sensors)."""
     geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
+    if elements is not None:
+        counts = beam_sample_counts(lamp, elements, points[0].shape[1])
+        rng = np.random.default_rng(seed)
+        parts = []
+        for count in np.unique(counts[counts > points[0].shape[1]]):
+            el = np.flatnonzero(counts == count)
+            at, piece = sample_elements(elements, el, stratified_unit_square(rng, len(el), int(count)))
+            parts.append((el, _point_geometry(caster, (at, elements.piece_normal[piece]), eps, lamp.position,
+                                              _soft_radius(lamp), threads)))
+        if parts:
+            geo = _merged_geometry(geo, elements.count, parts)
     reach = geo.per_side() > 0
     if lamp.model == "blender":
         # Cycles: on-axis P/(4π), smoothstep cone edge (light_units.blender_spot_intensity).
@@ -302,6 +359,8 @@ PLANE_TOLERANCE = 1e-2  # × the ray offset: a triangle this close to a receiver
 ANALYTIC_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter triangle) pairs evaluated at once (~40 MB)
 DIRECT_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter point) pairs per chunk of an area source
 NEAR_RADII = 4.0  # closed form for emitter triangles within this many of their radii
+BEAM_SAMPLES_PER_HALF_WIDTH = 6.0  # cos^n spots: samples across the narrowest beam's half-intensity angle
+BEAM_SAMPLE_COUNTS = (16, 64, 256)  # samples per element where the base count does not resolve a beam
 NEAR_POINT_RADII = 4.0  # point lights: exact element means within this many element radii (_exact_near_point)
 ANALYTIC_POINTS = 8  # points per element where the closed form is evaluated
 SENSOR_CLOSED_FORM_PAIRS = 20_000_000  # sensors get the closed form for every emitter triangle up to this

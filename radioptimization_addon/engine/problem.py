@@ -754,6 +754,18 @@ def check_scene(problem: DesignProblem, scene) -> None:
                       + _suggest(faces.attribute, list(mesh.face_attributes)))
 
 
+def with_beam_bounds(problem: DesignProblem, scene):
+    """The scene with each spot whose exponent is free told its narrowest beam (SpotLight.max_exponent:
+    the free exponent's max), so that the model's samples resolve every beam the study may choose. The
+    scene itself is not changed; without free exponents it is returned as it is."""
+    narrowest = {f.object: EXPONENT_DEFAULT_MAX if f.max is None else float(f.max)
+                 for f in problem.free if f.variable == "exponent"}
+    if not any(s.name in narrowest and s.max_exponent != narrowest[s.name] for s in scene.spot_lights):
+        return scene
+    spots = [replace(s, max_exponent=narrowest[s.name]) if s.name in narrowest else s for s in scene.spot_lights]
+    return replace(scene, spot_lights=spots)
+
+
 def _suggest(name: str, known: list[str]) -> str:
     import difflib
 

@@ -190,6 +190,7 @@ class SpotLight:
     spot_blend: float = 0.15
     radius: float = 0.0  # as PointLight
     soft_falloff: bool = True
+    max_exponent: float = 0.0  # the narrowest beam a study may give it (its free exponent's max; 0: none)
 
     def __post_init__(self):
         self.position = np.asarray(self.position, dtype=np.float64).reshape(3)

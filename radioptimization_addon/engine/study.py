@@ -21,7 +21,7 @@ from .objectives import PERCEPTUAL_TERMS, Measures, Objective, TermLibrary
 from .optimize import BoundProblem, OptimizationResult, build_problem, optimize
 from .perception import Perception
 from .photometry import LUMINOUS_EFFICACY, illuminance_lx
-from .problem import TASK_PRESETS, DesignProblem, ObjectiveTerm, check_scene
+from .problem import TASK_PRESETS, DesignProblem, ObjectiveTerm, check_scene, with_beam_bounds
 from .radiosity import RadiosityModel, Solution
 from .results import GoalResult, Luminaire, VariableResult
 from .targets import unlit_warnings
@@ -161,7 +161,8 @@ class StudyDriver:
         if model is None and scene is None:
             raise ValueError("a scene or a model")
         self.design = design
-        self.scene = scene if scene is not None else model.scene
+        # the model resolves every beam the study may choose (a given model was built so: job.gather)
+        self.scene = with_beam_bounds(design, scene) if scene is not None else model.scene
         self.progress = progress
         self.model = model
         self.seconds: dict[str, float] = {}
