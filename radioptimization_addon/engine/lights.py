@@ -15,13 +15,13 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from functools import partial
+from functools import cached_property, partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from . import light_units
-from .meshing import Elements, sample_elements, sum_rows
+from .meshing import Elements, piece_corner_rows, sample_elements, sum_rows
 from .photometry import luminance
 from .raycast import RayCaster
 from .sampling import stratified_unit_square
@@ -121,13 +121,57 @@ def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tupl
     n = elements.count
     uv = stratified_unit_square(rng, n, samples)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
+    corners = piece_corner_rows(elements)
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
-        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b])
-        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b])
+        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b], corners=corners)
+        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
         if progress is not None:
             progress(b / n)
     return points, normals
+
+
+def _shadow_rays(caster: RayCaster, points, normals, targets, eps: float, threads: int | None = None,
+                 front_only: bool = False):
+    """Shadow rays from sample points (points, normals (..., 3)) to targets (..., 3) or one target (3,),
+    coordinate by coordinate (arithmetic on (..., 3) arrays runs numpy's loops 3 values at a time). Each
+    origin is lifted off its surface towards its target's side, and the ray aims from the lifted point,
+    so it ends short of the target whatever its angle. Returns ``blocked`` (...) bool (something lies
+    in between), ``facing`` = (target − point)·normal, ``offset`` = target − point and ``unit``, the
+    unit direction from the lifted origin, per coordinate (lists of 3 float64 arrays (...)), and ``r``,
+    the lifted origin's distance. ``front_only``: only points whose normal faces the target cast
+    (the others count as blocked)."""
+    shape = points.shape[:-1]
+    offset = [targets[..., j] - points[..., j] for j in range(3)]
+    facing = offset[0] * normals[..., 0]
+    facing += offset[1] * normals[..., 1]
+    facing += offset[2] * normals[..., 2]
+    lift = np.sign(facing)
+    lift *= eps
+    origin = np.empty(shape + (3,), dtype=np.float32)  # what Embree takes
+    direction = np.empty(shape + (3,), dtype=np.float32)
+    unit, r = [], np.zeros(shape)
+    for j in range(3):
+        o = lift * normals[..., j]
+        o += points[..., j]
+        origin[..., j] = o
+        w = np.subtract(targets[..., j], o, out=o)
+        unit.append(w)
+        r += w * w
+    np.sqrt(r, out=r)
+    np.maximum(r, 1e-9, out=r)
+    for j in range(3):
+        unit[j] /= r
+        direction[..., j] = unit[j]
+    distance = np.maximum(r - 2 * eps, 0)
+    if front_only:
+        cast = facing > 0
+        blocked = np.ones(shape, dtype=bool)
+        blocked[cast] = caster.occluded(origin[cast], direction[cast], distance[cast], threads)
+    else:  # every sample casts: no masked copies of the rays
+        blocked = caster.occluded(origin.reshape(-1, 3), direction.reshape(-1, 3), distance.reshape(-1),
+                                  threads).reshape(shape)
+    return blocked, facing, offset, unit, r
 
 
 def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radius: float = 0.0,
@@ -137,32 +181,29 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     radius R is d²/(d² + R²). ``front_only``: only points whose normal faces the light cast a shadow ray
     (sensors read their front side only; the others' back side is left dark)."""
     points, normals = points
-    side = np.sign(np.einsum("nsk,nsk->ns", light_pos[None, None, :] - points, normals))
-    # Lift the origin off the surface towards the light's side, then aim from the lifted point, so the
-    # shadow ray ends short of the light whatever its angle.
-    origin = points + side[..., None] * normals * eps
-    v = light_pos[None, None, :] - origin
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    if front_only:
-        cast = side > 0
-        blocked = np.ones(r.shape, dtype=bool)
-        blocked[cast] = caster.occluded(origin[cast], v[cast] / r[cast][:, None], np.maximum(r[cast] - 2 * eps, 0),
-                                        threads)
-    else:  # every sample casts: no masked copies of the rays
-        blocked = caster.occluded(origin.reshape(-1, 3), (v / r[..., None]).reshape(-1, 3),
-                                  np.maximum(r - 2 * eps, 0).reshape(-1), threads).reshape(r.shape)
+    blocked, cos, v, _, _ = _shadow_rays(caster, points, normals, np.asarray(light_pos, dtype=np.float64), eps,
+                                         threads, front_only)
     # the geometric term of the point itself (not of the lifted origin): exact at the point
-    v = light_pos[None, None, :] - points
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    to_light = v / r[..., None]
-    cos = np.einsum("nsk,nsk->ns", to_light, normals)
-    g = np.where(blocked, 0.0, cos / (r * r + soft_radius**2))
+    r2 = v[0] * v[0]
+    r2 += v[1] * v[1]
+    r2 += v[2] * v[2]
+    r = np.sqrt(r2)
+    np.maximum(r, 1e-9, out=r)
+    cos /= r
+    r2 = np.square(r, out=r2)
+    r2 += soft_radius**2
+    cos /= r2
+    g = np.where(blocked, 0.0, cos)
     element, sample = np.nonzero(g)
     n, samples = g.shape
     gs = g[element, sample]
+    rs = r[element, sample]
+    direction = np.empty((len(gs), 3), dtype=np.float32)
+    for j in range(3):
+        direction[:, j] = -v[j][element, sample] / rs
     return SampleGeometry(
-        direction=(-to_light[element, sample]).astype(np.float32), g=np.abs(gs),
-        side=np.where(gs > 0, element, n + element), sides=2 * n, samples=samples,
+        direction=direction, g=np.abs(gs), side=np.where(gs > 0, element, n + element), sides=2 * n,
+        samples=samples,
     )
 
 
@@ -188,7 +229,8 @@ def build_sources(
     points = _sample_points(elements, samples, rng)
     emissive = [(oid, m) for oid, m in enumerate(scene.meshes) if m.is_emissive]
     lamps = [(partial(_point_source, elements=elements), lamp) for lamp in scene.point_lights]
-    lamps += [(_spot_source, lamp) for lamp in scene.spot_lights]
+    lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k]), lamp)
+              for k, lamp in enumerate(scene.spot_lights)]
     area_work = 2 * area_samples
     placing = area_samples if (scene.area_lights or emissive) else 0  # the area sources' sample points
     total = max(1, len(lamps) * samples + placing + (len(scene.area_lights) + len(emissive)) * area_work)
@@ -280,8 +322,64 @@ def _exact_near_point(h: np.ndarray, geo: SampleGeometry, points, elements: Elem
     h[sides] = exact[sides] * visible[sides]
 
 
-def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False) -> Source:
+def beam_half_angle(exponent: float) -> float:
+    """The half-intensity half-angle of a cos^n beam (radians): cos^n θ = 1/2."""
+    return float(np.arccos(0.5 ** (1.0 / max(float(exponent), 1e-9))))
+
+
+def beam_sample_counts(lamp: SpotLight, elements: Elements, base: int) -> np.ndarray:
+    """Sample points per element (N,) that resolve a spot's narrowest beam (its exponent, a Blender
+    cone's cos^n twin, or ``lamp.max_exponent``, what a study may set): an element subtending angle α from the lamp gets
+    (α / δ)² samples, δ its half-intensity angle over BEAM_SAMPLES_PER_HALF_WIDTH, rounded up to the
+    base count or a count of BEAM_SAMPLE_COUNTS (capped at the largest). Four samples on a 0.3 m element
+    1 m under an n = 60 spot (an 18° beam) are ±25% from one ray seed to the next, and an optimizer finds
+    the seed whose samples miss the pool (a ceiling cap met on one seed's model, 40% over on another's)."""
+    own = (lamp.exponent if lamp.model == "cosn"
+           else light_units.cosn_exponent_for_cone(lamp.spot_size, lamp.spot_blend))  # a cone's cos^n twin
+    delta = beam_half_angle(max(own, lamp.max_exponent)) / BEAM_SAMPLES_PER_HALF_WIDTH
+    radius = np.sqrt(elements.area / np.pi)
+    d = np.linalg.norm(elements.centroid - lamp.position, axis=1)
+    alpha = 2.0 * radius / np.maximum(d - radius, radius)  # the element's angular size (an upper bound)
+    counts = np.array([base, *[c for c in BEAM_SAMPLE_COUNTS if c > base]])
+    need = (alpha / delta) ** 2
+    return counts[np.minimum(np.searchsorted(counts, need), len(counts) - 1)]
+
+
+def _merged_geometry(base: SampleGeometry, n: int, parts: list[tuple[np.ndarray, SampleGeometry]]) -> SampleGeometry:
+    """``base`` (S samples per element on all n elements) with the elements of each part (element
+    indices, their own geometry at S' samples each) replaced: a part's samples weigh S / S' (so that
+    per_side's mean over S still is each side's mean), and base samples of those elements dropped."""
+    replaced = np.zeros(n, dtype=bool)
+    for el, _ in parts:
+        replaced[el] = True
+    keep = ~replaced[base.side % n]
+    direction, g, side = [base.direction[keep]], [base.g[keep]], [base.side[keep]]
+    for el, geo in parts:
+        local = geo.side % len(el)
+        direction.append(geo.direction)
+        g.append(geo.g * (base.samples / geo.samples))
+        side.append(el[local] + np.where(geo.side >= len(el), n, 0))
+    return SampleGeometry(direction=np.concatenate(direction), g=np.concatenate(g), side=np.concatenate(side),
+                          sides=2 * n, samples=base.samples)
+
+
+def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False,
+                 elements: Elements | None = None, seed=None) -> Source:
+    """``elements`` (with ``points`` on them): the spot's beam is resolved on each element
+    (beam_sample_counts; more samples, seeded by ``seed``, where the base points would not resolve
+    it). Without: points are points (sensors)."""
     geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
+    if elements is not None:
+        counts = beam_sample_counts(lamp, elements, points[0].shape[1])
+        rng = np.random.default_rng(seed)
+        parts = []
+        for count in np.unique(counts[counts > points[0].shape[1]]):
+            el = np.flatnonzero(counts == count)
+            at, piece = sample_elements(elements, el, stratified_unit_square(rng, len(el), int(count)))
+            parts.append((el, _point_geometry(caster, (at, elements.piece_normal[piece]), eps, lamp.position,
+                                              _soft_radius(lamp), threads)))
+        if parts:
+            geo = _merged_geometry(geo, elements.count, parts)
     reach = geo.per_side() > 0
     if lamp.model == "blender":
         # Cycles: on-axis P/(4π), smoothstep cone edge (light_units.blender_spot_intensity).
@@ -313,6 +411,8 @@ PLANE_TOLERANCE = 1e-2  # × the ray offset: a triangle this close to a receiver
 ANALYTIC_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter triangle) pairs evaluated at once (~40 MB)
 DIRECT_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter point) pairs per chunk of an area source
 NEAR_RADII = 4.0  # closed form for emitter triangles within this many of their radii
+BEAM_SAMPLES_PER_HALF_WIDTH = 6.0  # cos^n spots: samples across the narrowest beam's half-intensity angle
+BEAM_SAMPLE_COUNTS = (16, 64, 256)  # samples per element where the base count does not resolve a beam
 NEAR_POINT_RADII = 4.0  # point lights: exact element means within this many element radii (_exact_near_point)
 ANALYTIC_POINTS = 8  # points per element where the closed form is evaluated
 SENSOR_CLOSED_FORM_PAIRS = 20_000_000  # sensors get the closed form for every emitter triangle up to this
@@ -408,10 +508,32 @@ class Emitter:
     def sample(self, u: np.ndarray, v: np.ndarray, w: np.ndarray):
         """Points on the emitter, uniform by area, from uniform u (picks the triangle), v, w."""
         t = np.minimum(np.searchsorted(self.cdf, u), len(self.cdf) - 1)
-        su = np.sqrt(v)[..., None]
-        tri = self.tris[t]
-        w = w[..., None]
-        return (1 - su) * tri[..., 0, :] + su * (1 - w) * tri[..., 1, :] + su * w * tri[..., 2, :], t
+        su = np.sqrt(v)
+        weights = (1 - su, su * (1 - w), su * w)
+        # coordinate by coordinate from the corners' rows (arithmetic on (..., 3) arrays is slow)
+        corners = self.corner_rows
+        out = np.empty(t.shape + (3,))
+        for j in range(3):
+            c = weights[0] * corners[j].take(t)
+            c += weights[1] * corners[3 + j].take(t)
+            c += weights[2] * corners[6 + j].take(t)
+            out[..., j] = c
+        return out, t
+
+    @cached_property
+    def corner_rows(self) -> np.ndarray:
+        """The triangles' corners coordinate by coordinate (9, T): row 3·k + j is corner k's coordinate j."""
+        return np.ascontiguousarray(self.tris.reshape(-1, 9).T)
+
+    @cached_property
+    def normal_rows(self) -> np.ndarray:
+        """The triangles' unit normals coordinate by coordinate (3, T)."""
+        return np.ascontiguousarray(self.normals.T)
+
+    @cached_property
+    def radiance_luminance(self) -> np.ndarray:
+        """Luminance of each triangle's radiance (T,)."""
+        return luminance(self.radiance)
 
 
 def area_light_emitter(lamp: AreaLight, segments: int = 48) -> Emitter:
@@ -483,21 +605,29 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     g, s = points.shape[:2]
     uv = stratified_unit_square(rng, g, s)
     lpts, lt = emitter.sample(uv[..., 0].astype(np.float64), uv[..., 1].astype(np.float64), rng.random((g, s)))
-    side = np.sign(np.einsum("gsk,gsk->gs", lpts - points, normals))
-    origin = points + side[..., None] * normals * eps
-    v = lpts - origin
-    r = np.maximum(np.linalg.norm(v, axis=-1), 1e-9)
-    to_light = v / r[..., None]
-    cos_r = np.einsum("gsk,gsk->gs", to_light, normals)
-    cos_e = -np.einsum("gsk,gsk->gs", to_light, emitter.normals[lt])
-    cos_e = np.maximum(cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
-    visible = ~caster.occluded(origin.reshape(-1, 3), to_light.reshape(-1, 3),
-                               np.maximum(r - 2 * eps, 0).reshape(-1), threads=1).reshape(r.shape)
-    w = np.where(r < 10 * eps, 0.0, cos_e * cos_r / (r * r))  # signed by the receiver's side
-    near_pair = np.linalg.norm(points - emitter.centroid[lt], axis=-1) < NEAR_RADII * emitter.tri_radius[lt]
+    blocked, _, _, to_light, r = _shadow_rays(caster, points, normals, lpts, eps, threads=1)
+    visible = ~blocked
+    cos_r = to_light[0] * normals[..., 0]
+    cos_r += to_light[1] * normals[..., 1]
+    cos_r += to_light[2] * normals[..., 2]
+    emitter_normal = emitter.normal_rows
+    cos_e = to_light[0] * emitter_normal[0].take(lt)
+    cos_e += to_light[1] * emitter_normal[1].take(lt)
+    cos_e += to_light[2] * emitter_normal[2].take(lt)
+    cos_e = np.maximum(-cos_e, 0.0) if emitter.one_sided else np.abs(cos_e)
+    cos_r *= cos_e
+    cos_r /= r * r
+    w = np.where(r < 10 * eps, 0.0, cos_r)  # signed by the receiver's side
+    del cos_r, cos_e, to_light
+    # (point, emitter triangle) pairs nearer than NEAR_RADII of the triangle's radii, compared squared
+    centroid = emitter.centroid
+    gap = (points[..., 0] - centroid[:, 0].take(lt)) ** 2
+    gap += (points[..., 1] - centroid[:, 1].take(lt)) ** 2
+    gap += (points[..., 2] - centroid[:, 2].take(lt)) ** 2
+    near_pair = gap < (NEAR_RADII * emitter.tri_radius.take(lt)) ** 2
     near_pair |= all_near
-    radiance = emitter.radiance[lt]
-    lum = luminance(radiance)
+    radiance = [emitter.radiance[:, c].take(lt) for c in range(3)]
+    lum = emitter.radiance_luminance.take(lt)
     # closed form at the first analytic points of each group, for the triangles near each point
     na = 1 if same_point else min(s, analytic_points)
     p = points[:, :na].reshape(-1, 3)
@@ -521,7 +651,9 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     for k, sign in enumerate((1.0, -1.0)):
         ws = np.maximum(sign * w, 0.0)
         # far triangles: the paired points' estimate E = A · ⟨L cos cos / r² · V⟩ over samples on them
-        out[:, k] = total_area * np.mean((ws * visible * ~near_pair)[..., None] * radiance, axis=1)
+        far = ws * visible * ~near_pair
+        for c in range(3):
+            out[:, k, c] = total_area * np.mean(far * radiance[c], axis=1)
         if not len(pi):
             continue
         factor = polygon_factor_pairs(p[pi], sign * nrm[pi], emitter.tris[ti], PLANE_TOLERANCE * eps)
