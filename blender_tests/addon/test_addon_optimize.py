@@ -154,8 +154,13 @@ def test_cancel_keeps_the_best_design_so_far(addon):
     assert messages[-1].kind == "done" and len(seen) == 3
     result = messages[-1].data["result"]["result"]
     assert result.cancelled and result.iterations <= 3
-    # the kept design is solved again from cold (the same in any process): equal to the solver's tolerance
-    assert result.objective <= min(seen) + 1e-6 * abs(min(seen)) or not result.feasible
+    # the kept design is solved again from cold (the same in any process) at the model's tolerance: equal
+    # to the tolerance its iterations were solved at (L-BFGS-B's first round: penalty.FORWARD_TOLERANCE_FACTOR
+    # × the model's 1e-6)
+    from radioptimization_addon.engine.optimize.penalty import FORWARD_TOLERANCE_FACTOR
+
+    tolerance = FORWARD_TOLERANCE_FACTOR * 1e-6
+    assert result.objective <= min(seen) + tolerance * abs(min(seen)) or not result.feasible
 
     # A cancel while the model is built (form factors) ends without a result and changes nothing.
     worker = Worker(operators._optimize_target(job), synchronous=True)
