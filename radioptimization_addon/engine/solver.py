@@ -20,7 +20,8 @@ with the least residual for a new reflectance and right-hand side costs no produ
 only solves for the remainder. Each GMRES cycle gets the product of its correction from its steps' own
 products (kept for the purpose), and that is also the product the span (and the irradiance H + F R)
 needs: no solve makes a product of its own for them. During scripts/bench_optimize.py's optimization a
-forward solve takes about 3 products per channel instead of 8 (measured).
+forward solve takes about 3 products per channel instead of 8 (measured). The span keeps its fit between
+solves and makes again only the columns where ρ changed (an optimizer's free reflectors).
 
 The products with F and Fᵀ (nearly all of a solve's time) run on row blocks of equal non-zeros in a
 thread pool: scipy's sparse kernels release the GIL, and each row's sum is the same as in one product,
