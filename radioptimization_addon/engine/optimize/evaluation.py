@@ -18,9 +18,9 @@ brightness), every objective term (objectives.py) and every goal (goals.py). Its
 
 Every forward solve starts from the least-residual combination of the last ``WARM_SOLUTIONS``
 solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's; forward and adjoint
-solves stop at ``forward_tolerance`` and ``adjoint_tolerance`` (None: the model's; the optimizers set
-both, multistart.py); a gradient asked again for the same evaluation and coefficients (a line search
-landing on a cached point) is not solved again.
+solves stop at ``forward_tolerance`` and ``adjoint_tolerance`` (None: the model's; the optimizers set the
+adjoint's, multistart.py, and L-BFGS-B's rounds the forward one, penalty.py); a gradient asked again for
+the same evaluation and coefficients (a line search landing on a cached point) is not solved again.
 """
 
 from __future__ import annotations
