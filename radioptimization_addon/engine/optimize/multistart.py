@@ -5,7 +5,8 @@ normalized coordinates z ∈ [0, 1]ⁿ (variables.py), on the objective divided 
 f_scale = max(|f(x0)|, max_j |∂f/∂z_j(x0)|) (1 if both vanish), and on goal residuals normalized by the
 goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to the methods (penalty.py:
 ``lbfgsb``, ``paper``; constrained.py: ``slsqp``, ``trust-constr``). Inside, adjoint solves stop at
-``OPTIMIZER_ADJOINT_TOLERANCE``.
+``OPTIMIZER_ADJOINT_TOLERANCE``, and lbfgsb's first round solves forward at a looser tolerance
+(penalty.py, ``FORWARD_TOLERANCE_FACTOR``); the reported design is solved at the model's.
 
 Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's values, the others from
 points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
