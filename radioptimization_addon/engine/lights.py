@@ -115,17 +115,23 @@ class Source:
 SAMPLE_ELEMENTS_PER_CHUNK = 1 << 13  # elements whose sample points are placed at once (_sample_points)
 
 
-def _sample_points(elements: Elements, samples: int, rng, progress=None) -> tuple[np.ndarray, np.ndarray]:
+def _sample_points(elements: Elements, samples: int, rng, progress=None, pool=None) -> tuple[np.ndarray, np.ndarray]:
     """Stratified points on every element (N, S, 3) and the normal of the piece each lies on, placed in
-    chunks of elements (``progress(fraction)`` after each: 32 points on each of 250k elements take ~1 s)."""
+    chunks of elements (``progress(fraction)`` after each: 32 points on each of 250k elements take ~1 s),
+    by the thread pool ``pool`` if given (the pattern is drawn first, so the points do not depend on it)."""
     n = elements.count
     uv = stratified_unit_square(rng, n, samples)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
     corners = piece_corner_rows(elements)
-    for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
+
+    def place(a: int) -> int:
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
         points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b], corners=corners)
         np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
+        return b
+
+    chunks = range(0, n, SAMPLE_ELEMENTS_PER_CHUNK)
+    for b in (pool.map(place, chunks) if pool is not None else map(place, chunks)):
         if progress is not None:
             progress(b / n)
     return points, normals
@@ -240,15 +246,17 @@ def build_sources(
             progress(min(1.0, work / total))
 
     step(0)
-    # point and spot lights, one per thread (each casts its own shadow rays on one thread)
+    # point and spot lights, one per thread (each casts its own shadow rays on one thread); the area
+    # sources' points are placed by the same pool meanwhile, in chunks queued after the lamps (the
+    # generator draws their pattern here, after the lamps' points: the same bits in any order)
     with ThreadPoolExecutor(caster.threads) as pool:
-        for src in pool.map(lambda job: job[0](job[1], caster, points, eps, threads=1), lamps):
-            sources.append(src)
-            step(len(sources) * samples)
-    done = len(lamps) * samples
-    area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(done + f * placing))
-                   if placing else None)
-    done += placing
+        lit = [pool.submit(job[0], job[1], caster, points, eps, threads=1) for job in lamps]
+        area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(f * placing), pool=pool)
+                       if placing else None)
+        for k, future in enumerate(lit):
+            sources.append(future.result())
+            step(placing + (k + 1) * samples)
+    done = len(lamps) * samples + placing
     for k, lamp in enumerate(scene.area_lights):
         sources.append(_area_source(lamp, caster, area_points, eps, rng,
                                     progress=lambda f, d=done + k * area_work: step(d + f * area_work)))

@@ -55,6 +55,14 @@ ORTHOGONALITY_LOSS = 1e-8
 ROUNDING = 1e-14
 
 
+def _row_block(A: sp.csr_matrix, a: int, b: int, dtype=None) -> sp.csr_matrix:
+    """Rows a:b of CSR ``A`` on views of its column indices (scipy's row slicing copies and checks them:
+    ~1 s for the blocks of 8 M non-zeros), the values converted to ``dtype`` (None: a view too)."""
+    s, e = int(A.indptr[a]), int(A.indptr[b])
+    data = A.data[s:e] if dtype is None else A.data[s:e].astype(dtype)
+    return sp.csr_matrix((data, A.indices[s:e], A.indptr[a:b + 1] - s), shape=(b - a, A.shape[1]), copy=False)
+
+
 class RowBlocks:
     """A CSR matrix as row blocks of about equal non-zeros (the blocks replace the matrix: no extra
     memory), multiplied in a thread pool."""
@@ -63,14 +71,13 @@ class RowBlocks:
         """``dtype``: the blocks' value type, converted block by block (no whole converted copy)."""
         self.shape, self.nnz = A.shape, A.nnz
         threads = threads or default_threads()
-        convert = (lambda block: block) if dtype is None else (lambda block: block.astype(dtype, copy=False))
         if threads == 1 or A.nnz < PARALLEL_MIN_NNZ:
-            self.blocks, self.starts, self.pool = [convert(A)], [0], None
+            self.blocks, self.starts, self.pool = [_row_block(A, 0, A.shape[0], dtype)], [0], None
             return
         cuts = np.searchsorted(A.indptr, np.linspace(0, A.nnz, threads + 1)[1:-1])
         edges = [0, *sorted(set(int(c) for c in cuts)), A.shape[0]]
         ranges = [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
-        self.blocks = [convert(A[a:b]) for a, b in ranges]
+        self.blocks = [_row_block(A, a, b, dtype) for a, b in ranges]
         self.starts = [a for a, _ in ranges]  # first row of each block
         self.pool = ThreadPoolExecutor(len(self.blocks), thread_name_prefix="radiopt-matvec")
 
