@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from radioptimization_addon.engine import shapes
-from radioptimization_addon.engine.lights import polygon_factor
+from radioptimization_addon.engine.lights import SampleGeometry, Source, polygon_factor
 from radioptimization_addon.engine.problem import with_beam_bounds
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import AreaLight, MeshObject, PointLight, Scene, SpotLight
@@ -213,3 +213,16 @@ def test_a_spot_whose_exponent_is_free_is_resolved_up_to_its_max():
     ref = dense_spot_means(model.elements, bounded.spot_lights[0].position, axis, 60.0)
     got = model.sources[0].cosn_unit(axis, 60.0)[: model.elements.count]
     assert np.max(np.abs(got - ref)) <= 0.015 * ref.max()
+
+
+def test_a_spot_that_reaches_no_sample_gives_zero_irradiance_and_gradients():
+    """Sensors (a bake's probes) that all face away from a spot store no sample: its irradiance is
+    float zeros (numpy's bincount of nothing is int64), and so are its gradients."""
+    geo = SampleGeometry(direction=np.zeros((0, 3), np.float32), g=np.zeros(0), side=np.zeros(0, np.int64),
+                         sides=6, samples=1)
+    src = Source(name="Spot", kind="spot", strength=1.0, color=np.ones(3), unit=np.zeros((6, 3)),
+                 reach=np.zeros(6, bool), geometry=geo, direction=np.array([0.0, 0.0, -1.0]), exponent=20.0)
+    unit = src.cosn_unit(src.direction, 20.0)
+    assert unit.dtype == np.float64 and unit.shape == (6,) and not unit.any()
+    d_dir, d_exp = src.cosn_gradients(src.direction, 20.0, np.ones(6))
+    assert not np.any(d_dir) and d_exp == 0.0

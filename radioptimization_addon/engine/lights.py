@@ -85,7 +85,8 @@ class Source:
         c = geo.direction64() @ direction
         np.maximum(c, 0.0, out=c)
         cn = c**exponent
-        unit = np.bincount(geo.side, weights=cn * geo.g, minlength=geo.sides)
+        # float64 also when no sample is lit (bincount of nothing is int64, weights or not)
+        unit = np.bincount(geo.side, weights=cn * geo.g, minlength=geo.sides).astype(np.float64, copy=False)
         unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
         unit.flags.writeable = False
         self._cosn_last = (key, unit, c, cn)
