@@ -392,21 +392,16 @@ def test_the_default_hops_from_the_worse_basin_to_the_better_one():
 
 def test_the_hops_turn_spots_switch_powers_and_send_reflectances_to_the_far_end():
     names = [("Spot", "power"), ("Spot", "direction.u"), ("Spot", "direction.v"), ("Lamp", "power"),
-             ("Wall", "reflectance"), ("Desk", "reflectance"), ("Spot", "exponent"), ("Beam", "exponent")]
-    z = np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 0.5, 0.9])
+             ("Wall", "reflectance"), ("Desk", "reflectance")]
+    z = np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3])
     hops = hop_plan(z, names)
-    assert len(hops) == 4 + 2 + 2 + 2 + 2
-    np.testing.assert_allclose([h[6] for h in hops[8:10]], [0.8, 0.2])  # the exponent ×3.4 and ÷3.4 (log scale)
-    np.testing.assert_allclose([h[7] for h in hops[10:]], [1.0, 0.6])  # near its max: narrowed to the max
-    z_top = z.copy()
-    z_top[7] = 1.0
-    assert len(hop_plan(z_top, names)) == 11  # at its max: only widened
+    assert len(hops) == 4 + 2 + 2
     turned = np.array([h[1:3] - z[1:3] for h in hops[:4]])
     np.testing.assert_allclose(np.sort(np.abs(turned).sum(axis=1)), 0.1)  # ±0.2 in u or v: ±0.1 in z
     np.testing.assert_array_equal(hops[4][[0, 3]], [0.0, 0.0])  # the lit spot off
     np.testing.assert_array_equal(hops[5][[0, 3]], [0.4, 0.4])  # the dark lamp on at the brightest's level
-    np.testing.assert_array_equal(hops[6][4:6], [0.0, 0.3])  # the light wall dark
-    np.testing.assert_array_equal(hops[7][4:6], [0.7, 1.0])  # the dark desk light
+    np.testing.assert_array_equal(hops[6][4:], [0.0, 0.3])  # the light wall dark
+    np.testing.assert_array_equal(hops[7][4:], [0.7, 1.0])  # the dark desk light
     for h in hops:  # one kind of change per hop, the rest held
         assert np.count_nonzero(h != z) <= 2
 

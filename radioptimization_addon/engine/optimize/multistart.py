@@ -24,16 +24,13 @@ in any process), so a start's result does not depend on which process ran it:
    (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
    on at the level of the brightest if off, and each free reflectance sent to the far end of its range
    (measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
-   from +0.073 to −0.199, a step no gradient of the starts took), and each free exponent made ~3.4×
-   narrower and wider (with the spots' beams resolved on the elements, *clear* at seeds 2 and 4 had
-   settled with a wide East spot and a lamp on, −0.09 and −0.21; from the narrower spot's basin −0.88
-   and −0.98). At every hop the powers are solved
+   from +0.073 to −0.199, a step no gradient of the starts took). At every hop the powers are solved
    again with the other variables held (``BoundProblem.power_subproblem``: influence factors, no
    radiosity solve per evaluation; lbfgsb with the goals; each source's solve kept in the problem's
    column cache, so a hop that turns one spot solves that spot's influence alone). A hop that beats
    the best starts the next round
    (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
-   is aimed at, which lamps stay on, which wall is light or dark, how wide a beam is.
+   is aimed at, which lamps stay on, which wall is light or dark.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
    by lbfgsb (at most ``POLISH_ITERATIONS`` iterations).
 
@@ -89,7 +86,6 @@ OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # count as one basin, the polish's iterations and the rounds of hops.
 AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
 SWITCH_OFF = 0.01
-EXPONENT_STEPS = (0.3, -0.3)  # a free exponent's hops (normalized, log scale: ×3.4 and ÷3.4 on [1, 60])
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
@@ -166,8 +162,7 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
     ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
     off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
     every free reflectance sent to the far end of its range (the lower bound from the upper half, else
-    the upper bound), and every free exponent moved by each of ``EXPONENT_STEPS`` (normalized: log scale)
-    where its range allows."""
+    the upper bound)."""
     power = np.array([label == "power" for _, label in names], dtype=bool)
     out = []
     for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
@@ -185,12 +180,6 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
         z = z_best.copy()
         z[i] = 0.0 if z_best[i] > 0.5 else 1.0
         out.append(z)
-    for i in (i for i, (_, label) in enumerate(names) if label == "exponent"):
-        for step in EXPONENT_STEPS:
-            z = z_best.copy()
-            z[i] = min(max(z[i] + step, 0.0), 1.0)
-            if z[i] != z_best[i]:
-                out.append(z)
     return out
 
 
