@@ -116,14 +116,16 @@ class Source:
 SAMPLE_ELEMENTS_PER_CHUNK = 1 << 13  # elements whose sample points are placed at once (_sample_points)
 
 
-def _sample_points(elements: Elements, samples: int, rng, progress=None, pool=None) -> tuple[np.ndarray, np.ndarray]:
+def _sample_points(elements: Elements, samples: int, rng, progress=None, pool=None,
+                   corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stratified points on every element (N, S, 3) and the normal of the piece each lies on, placed in
     chunks of elements (``progress(fraction)`` after each: 32 points on each of 250k elements take ~1 s),
-    by the thread pool ``pool`` if given (the pattern is drawn first, so the points do not depend on it)."""
+    by the thread pool ``pool`` if given (the pattern is drawn first, so the points do not depend on it).
+    ``corners``: meshing.piece_corner_rows(elements), when the caller has them."""
     n = elements.count
     uv = stratified_unit_square(rng, n, samples)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
-    corners = piece_corner_rows(elements)
+    corners = piece_corner_rows(elements) if corners is None else corners
 
     def place(a: int) -> int:
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
@@ -233,10 +235,11 @@ def build_sources(
     sources: list[Source] = []
     if n == 0:
         return sources
-    points = _sample_points(elements, samples, rng)
+    corners = piece_corner_rows(elements)  # every placement of points below gathers from them (72 B per piece)
+    points = _sample_points(elements, samples, rng, corners=corners)
     emissive = [(oid, m) for oid, m in enumerate(scene.meshes) if m.is_emissive]
     lamps = [(partial(_point_source, elements=elements), lamp) for lamp in scene.point_lights]
-    lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k]), lamp)
+    lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k], corners=corners), lamp)
               for k, lamp in enumerate(scene.spot_lights)]
     area_work = 2 * area_samples
     placing = area_samples if (scene.area_lights or emissive) else 0  # the area sources' sample points
@@ -252,8 +255,8 @@ def build_sources(
     # generator draws their pattern here, after the lamps' points: the same bits in any order)
     with ThreadPoolExecutor(caster.threads) as pool:
         lit = [pool.submit(job[0], job[1], caster, points, eps, threads=1) for job in lamps]
-        area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(f * placing), pool=pool)
-                       if placing else None)
+        area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(f * placing), pool=pool,
+                                      corners=corners) if placing else None)
         for k, future in enumerate(lit):
             sources.append(future.result())
             step(placing + (k + 1) * samples)
@@ -340,9 +343,10 @@ def beam_sample_counts(lamp: SpotLight, elements: Elements, base: int) -> np.nda
     """Sample points per element (N,) that resolve a spot's narrowest beam (its exponent, a Blender
     cone's cos^n twin, or ``lamp.max_exponent``, what a study may set): an element subtending angle α from the lamp gets
     (α / δ)² samples, δ its half-intensity angle over BEAM_SAMPLES_PER_HALF_WIDTH, rounded up to the
-    base count or a count of BEAM_SAMPLE_COUNTS (capped at the largest). Four samples on a 0.3 m element
-    1 m under an n = 60 spot (an 18° beam) are ±25% from one ray seed to the next, and an optimizer finds
-    the seed whose samples miss the pool (a ceiling cap met on one seed's model, 40% over on another's)."""
+    base count or a count of BEAM_SAMPLE_COUNTS (capped at the largest). Four samples per element were
+    9–26% of the brightest element off under n = 5–60 spots 0.3–1 m over a floor of 0.3 m elements
+    (test_near_field.py), and an optimizer found the seed whose samples missed a pool (the conference
+    room's ceiling cap met on one seed's model, 6,700–7,200 lx against 5,000 with 64 samples)."""
     own = (lamp.exponent if lamp.model == "cosn"
            else light_units.cosn_exponent_for_cone(lamp.spot_size, lamp.spot_blend))  # a cone's cos^n twin
     delta = beam_half_angle(max(own, lamp.max_exponent)) / BEAM_SAMPLES_PER_HALF_WIDTH
@@ -373,18 +377,22 @@ def _merged_geometry(base: SampleGeometry, n: int, parts: list[tuple[np.ndarray,
 
 
 def _spot_source(lamp: SpotLight, caster, points, eps, threads: int | None = None, front_only: bool = False,
-                 elements: Elements | None = None, seed=None) -> Source:
+                 elements: Elements | None = None, seed=None, corners: np.ndarray | None = None) -> Source:
     """``elements`` (with ``points`` on them): the spot's beam is resolved on each element
     (beam_sample_counts; more samples, seeded by ``seed``, where the base points would not resolve
-    it). Without: points are points (sensors)."""
+    it; ``corners``: meshing.piece_corner_rows(elements), when the caller has them). Without: points
+    are points (sensors)."""
     geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
     if elements is not None:
         counts = beam_sample_counts(lamp, elements, points[0].shape[1])
         rng = np.random.default_rng(seed)
         parts = []
         for count in np.unique(counts[counts > points[0].shape[1]]):
+            if corners is None:
+                corners = piece_corner_rows(elements)
             el = np.flatnonzero(counts == count)
-            at, piece = sample_elements(elements, el, stratified_unit_square(rng, len(el), int(count)))
+            at, piece = sample_elements(elements, el, stratified_unit_square(rng, len(el), int(count)),
+                                        corners=corners)
             parts.append((el, _point_geometry(caster, (at, elements.piece_normal[piece]), eps, lamp.position,
                                               _soft_radius(lamp), threads)))
         if parts:
