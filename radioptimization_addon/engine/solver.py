@@ -171,15 +171,6 @@ class SolutionSpan:
         self._made[c, :m] = True
         return Recycled(ay, np.linalg.pinv(gram[:m, :m], rcond=1e-12, hermitian=True), y, my)
 
-    def fit(self, c: int, rho: np.ndarray, target: np.ndarray):
-        """α minimizing ||target − Σ_j α_j (y_j − ρ ∘ M y_j)||, with Σ α_j y_j, Σ α_j M y_j and the
-        residual; None while channel c has no pairs."""
-        space = self.recycled(c, rho)
-        if space is None:
-            return None
-        alpha = space.coefficients(target)
-        return alpha @ space.y, alpha @ space.my, target - alpha @ space.ay
-
 
 @dataclass
 class Recycled:
