@@ -222,9 +222,10 @@ def object_runs(object_id: np.ndarray) -> list[tuple[int, int, int]]:
 
 
 def sum_rows(index: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
-    """(count, C): the rows of ``values`` (M, C) summed by ``index`` (M,), one bincount per column
-    (np.add.at does the same ~10× slower)."""
-    return np.stack([np.bincount(index, values[:, c], minlength=count) for c in range(values.shape[1])], axis=1)
+    """(count, C) float64: the rows of ``values`` (M, C) summed by ``index`` (M,), one bincount per column
+    (np.add.at does the same ~10× slower; bincount of no rows is int64, weights or not)."""
+    return np.stack([np.bincount(index, values[:, c], minlength=count) for c in range(values.shape[1])],
+                    axis=1).astype(np.float64, copy=False)
 
 
 def normal_bins(normal: np.ndarray) -> np.ndarray:
