@@ -40,6 +40,14 @@ def side_normals(elements: Elements) -> np.ndarray:
     return np.concatenate([elements.normal, -elements.normal])
 
 
+def piece_side_frames(elements: Elements) -> np.ndarray:
+    """Each piece's tangent frame and normal for its front (rows < P) and back (2P, 9) float32, as Embree
+    takes them: the form-factor rays gather them per ray in one take (computed per ray they were ~15% of
+    the stage's arithmetic besides the rays; per call, 5% of the light's reach rounds at 200k pieces)."""
+    piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
+    return np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)
+
+
 def form_factors(
     elements: Elements,
     caster: RayCaster,
@@ -48,11 +56,13 @@ def form_factors(
     progress=None,
     dtype=np.float32,
     sides: np.ndarray | None = None,
+    frames: np.ndarray | None = None,
 ) -> sp.csr_matrix:
     """(2N × 2N) CSR matrix F with F[i, j] = fraction of side i's cosine-weighted hemisphere that sees
     side j first. ``progress(done_fraction)`` is called after each chunk (it may raise Cancelled).
     ``sides``: only these rows (S,), in their order, as an (S × 2N) matrix (the light's reach, see
-    radiosity.py); by default all 2N.
+    radiosity.py); by default all 2N. ``frames``: piece_side_frames(elements), when the caller casts
+    several rounds.
 
     Chunks of sides are sampled, cast and tallied in a thread pool (numpy and Embree release the GIL);
     each chunk has its own generator seeded by (seed, its first side), so the result does not depend on
@@ -64,11 +74,7 @@ def form_factors(
     if n == 0 or not len(rows):
         return sp.csr_matrix((len(rows), ns), dtype=dtype)
     k = int(rays_per_side)
-    # each piece's tangent frame and normal for its front (rows < P) and back, float32 as Embree takes
-    # them: gathered per ray in one take (the frames were computed per ray, ~15% of the stage's arithmetic
-    # besides the rays)
-    piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
-    frames = np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)  # (2P, 9)
+    frames = piece_side_frames(elements) if frames is None else frames
     pieces_total = len(elements.piece_normal32)
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from scipy.linalg.blas import daxpy
 
 from .errors import LimitError
-from .form_factors import form_factors, ray_offset
+from .form_factors import form_factors, piece_side_frames, ray_offset
 from .lights import Source, build_sources
 from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_light_mesh
 from .photometry import illuminance_lx, luminance_cd_m2
@@ -325,11 +325,12 @@ class RadiosityModel:
         blocks, rows = [], []
         todo = np.nonzero(reach)[0]
         start, share = 0.0, 0.95  # of the progress bar: the first round, then each later one of the rest
+        frames = piece_side_frames(self.elements) if len(todo) else None  # the rounds share them
         while len(todo):
             report = ((lambda f, a=start, w=share: progress("form_factors", RAYS_SHARE * (a + w * f)))
                       if progress else None)
             block = form_factors(self.elements, self.caster, s.rays_per_side, seed=s.seed, progress=report,
-                                 sides=todo)
+                                 sides=todo, frames=frames)
             blocks.append(block)
             rows.append(todo)
             hit = np.zeros(2 * n, dtype=bool)
@@ -341,14 +342,16 @@ class RadiosityModel:
             progress("form_factors", RAYS_SHARE)
         if not blocks:  # no light at all: nothing is active
             return sp.csr_matrix((0, 0), dtype=np.float32)
-        order = np.argsort(np.concatenate(rows))
-        F = sp.vstack(blocks, format="csr")[order] if len(blocks) > 1 else blocks[0]
-        del blocks
-        pos = np.full(2 * n, -1, dtype=np.int64)
         active = np.nonzero(reach)[0]
+        pos = np.full(2 * n, -1, dtype=np.int64)
         pos[active] = np.arange(len(active))
-        # every column hit is active: renumber them (monotone, so each row stays sorted)
-        return sp.csr_matrix((F.data, pos[F.indices].astype(np.int32), F.indptr), shape=(len(active), len(active)))
+        # every column hit is active: renumber them in place (monotone, so each row stays sorted; a
+        # renumbered copy was 100 MB of fresh memory at 8 M non-zeros)
+        for block in blocks:
+            np.take(pos.astype(block.indices.dtype, copy=False), block.indices, out=block.indices, mode="clip")
+        F = sp.vstack(blocks, format="csr")[np.argsort(np.concatenate(rows))] if len(blocks) > 1 else blocks[0]
+        del blocks
+        return sp.csr_matrix((F.data, F.indices, F.indptr), shape=(len(active), len(active)))
 
     def _check_size(self, elements: int, pieces: int, sources: int, about: str) -> None:
         """Refuse a light mesh beyond settings.max_elements or beyond the memory available (one line each)."""
