@@ -116,28 +116,40 @@ class Source:
 SAMPLE_ELEMENTS_PER_CHUNK = 1 << 13  # elements whose sample points are placed at once (_sample_points)
 
 
-def _sample_points(elements: Elements, samples: int, rng, progress=None, pool=None,
-                   corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _sample_points(elements: Elements, samples: int, rng, corners: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Stratified points on every element (N, S, 3) and the normal of the piece each lies on, placed in
-    chunks of elements (``progress(fraction)`` after each: 32 points on each of 250k elements take ~1 s),
-    by the thread pool ``pool`` if given (the pattern is drawn first, so the points do not depend on it).
-    ``corners``: meshing.piece_corner_rows(elements), when the caller has them."""
+    chunks of elements. ``corners``: meshing.piece_corner_rows(elements), when the caller has them."""
     n = elements.count
     uv = stratified_unit_square(rng, n, samples)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
     corners = piece_corner_rows(elements) if corners is None else corners
-
-    def place(a: int) -> int:
+    for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
         points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b], corners=corners)
         np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
-        return b
-
-    chunks = range(0, n, SAMPLE_ELEMENTS_PER_CHUNK)
-    for b in (pool.map(place, chunks) if pool is not None else map(place, chunks)):
-        if progress is not None:
-            progress(b / n)
     return points, normals
+
+
+@dataclass
+class ElementSamples:
+    """Stratified sample points on every element, placed when a chunk of elements asks for them
+    (``place``): the area sources' 32 points per element were 2 × 50 MB of float64 at 67k elements, and
+    on a machine where fresh memory is slow to touch (a VM) placing them cost more than computing them
+    again per source."""
+
+    elements: Elements
+    uv: np.ndarray  # (N, S, 2) float32 unit-square pattern
+    corners: np.ndarray  # meshing.piece_corner_rows(elements)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (*self.uv.shape[:2], 3)
+
+    def place(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Points (b − a, S, 3) on elements a..b − 1 and the normals of their pieces."""
+        points, piece = sample_elements(self.elements, np.arange(a, b), self.uv[a:b], corners=self.corners)
+        return points, self.elements.piece_normal.take(piece, axis=0)
 
 
 def _shadow_rays(caster: RayCaster, points, normals, targets, eps: float, threads: int | None = None,
@@ -242,25 +254,24 @@ def build_sources(
     lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k], corners=corners), lamp)
               for k, lamp in enumerate(scene.spot_lights)]
     area_work = 2 * area_samples
-    placing = area_samples if (scene.area_lights or emissive) else 0  # the area sources' sample points
-    total = max(1, len(lamps) * samples + placing + (len(scene.area_lights) + len(emissive)) * area_work)
+    total = max(1, len(lamps) * samples + (len(scene.area_lights) + len(emissive)) * area_work)
 
     def step(work: float):
         if progress is not None:
             progress(min(1.0, work / total))
 
     step(0)
-    # point and spot lights, one per thread (each casts its own shadow rays on one thread); the area
-    # sources' points are placed by the same pool meanwhile, in chunks queued after the lamps (the
-    # generator draws their pattern here, after the lamps' points: the same bits in any order)
+    # point and spot lights, one per thread (each casts its own shadow rays on one thread)
     with ThreadPoolExecutor(caster.threads) as pool:
         lit = [pool.submit(job[0], job[1], caster, points, eps, threads=1) for job in lamps]
-        area_points = (_sample_points(elements, area_samples, rng, progress=lambda f: step(f * placing), pool=pool,
-                                      corners=corners) if placing else None)
         for k, future in enumerate(lit):
             sources.append(future.result())
-            step(placing + (k + 1) * samples)
-    done = len(lamps) * samples + placing
+            step((k + 1) * samples)
+    # the area sources' points: their pattern drawn here (after the lamps' points), each chunk's points
+    # placed by the chunk that casts from them
+    area_points = (ElementSamples(elements, stratified_unit_square(rng, n, area_samples), corners)
+                   if (scene.area_lights or emissive) else None)
+    done = len(lamps) * samples
     for k, lamp in enumerate(scene.area_lights):
         sources.append(_area_source(lamp, caster, area_points, eps, rng,
                                     progress=lambda f, d=done + k * area_work: step(d + f * area_work)))
@@ -585,8 +596,8 @@ def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray
                        rng, analytic_points: int, same_point: bool = False, all_near: bool = False,
                        progress=None) -> np.ndarray:
     """Irradiance per unit strength (G, 2, 3) on the front (along the normals) and back of G groups of S
-    sample points (points, normals: (G, S, 3)), averaged over each group: an element's sample points,
-    or one sensor repeated S times (``same_point``).
+    sample points (points, normals: (G, S, 3); or an ElementSamples as ``points`` and None), averaged
+    over each group: an element's sample points, or one sensor repeated S times (``same_point``).
 
     For the emitter triangles near a point (within NEAR_RADII of their radii) the unoccluded integral is
     taken in closed form (``polygon_factor_pairs``, at the first ``analytic_points`` points of the
@@ -604,8 +615,9 @@ def emitter_irradiance(emitter: Emitter, points: np.ndarray, normals: np.ndarray
 
     def chunk(a: int):
         b = min(a + rows, g)
-        out[a:b] = _emitter_chunk(emitter, points[a:b], normals[a:b], caster, eps, np.random.default_rng([base, a]),
-                                  analytic_points, same_point, all_near)
+        at = points.place(a, b) if normals is None else (points[a:b], normals[a:b])
+        out[a:b] = _emitter_chunk(emitter, *at, caster, eps, np.random.default_rng([base, a]), analytic_points,
+                                  same_point, all_near)
         return b - a
 
     with ThreadPoolExecutor(caster.threads) as pool:
@@ -684,10 +696,15 @@ def _emitter_chunk(emitter, points, normals, caster, eps, rng, analytic_points, 
     return out
 
 
+def _groups(points) -> tuple:
+    """emitter_irradiance's (points, normals) from ElementSamples or a (points, normals) pair."""
+    return (points, None) if isinstance(points, ElementSamples) else points
+
+
 def _area_source(lamp: AreaLight, caster, points, eps, rng, same_point=False, progress=None) -> Source:
     emitter = area_light_emitter(lamp)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, same_point, all_near=same_point,
-                           progress=progress)
+    h = emitter_irradiance(emitter, *_groups(points), caster, eps, rng, ANALYTIC_POINTS, same_point,
+                           all_near=same_point, progress=progress)
     h = np.concatenate([h[:, 0], h[:, 1]])  # (2N, 3) per watt
     return Source(
         name=lamp.name, kind="area", strength=float(lamp.power), color=lamp.color.copy(),
@@ -701,7 +718,7 @@ def _emissive_source(oid, mesh, elements, caster, points, eps, rng, progress=Non
     if not len(em):
         return None
     emitter = emissive_mesh_emitter(elements, em)
-    h = emitter_irradiance(emitter, *points, caster, eps, rng, ANALYTIC_POINTS, progress=progress)
+    h = emitter_irradiance(emitter, *_groups(points), caster, eps, rng, ANALYTIC_POINTS, progress=progress)
     h = np.concatenate([h[:, 0], h[:, 1]])
     # Emitted flux per unit strength: radiance·π per side, both sides.
     flux = float(np.sum(luminance(elements.emission[em]) * elements.area[em]) * np.pi * 2.0)

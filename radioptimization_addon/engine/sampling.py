@@ -9,7 +9,6 @@ import functools
 
 import numpy as np
 
-
 PERMUTATION_BANK = 256  # cell orders drawn per call; more rows pick theirs from these at random
 
 
