@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .meshing import Elements, sample_elements
 from .raycast import RayCaster
-from .sampling import cosine_directions, orthonormal_frames, stratified_unit_square
+from .sampling import cosine_directions, cosine_local, orthonormal_frames, stratified_unit_square
 
 RAYS_PER_CHUNK = 1 << 19  # rays per chunk of sides: each chunk its own generator
 RAYS_PER_BLOCK = 1 << 17  # rays sampled, cast and tallied at once within a chunk (~15 MB of arrays)
@@ -41,11 +41,13 @@ def side_normals(elements: Elements) -> np.ndarray:
 
 
 def piece_side_frames(elements: Elements) -> np.ndarray:
-    """Each piece's tangent frame and normal for its front (rows < P) and back (2P, 9) float32, as Embree
-    takes them: the form-factor rays gather them per ray in one take (computed per ray they were ~15% of
-    the stage's arithmetic besides the rays; per call, 5% of the light's reach rounds at 200k pieces)."""
+    """Each piece side's tangent frame and normal, coordinate by coordinate (9, 2P) float32 as Embree takes
+    them: rows 0–2 the first tangent, 3–5 the second, 6–8 the normal; columns < P the pieces' fronts, the
+    rest their backs. The form-factor rays gather them per ray (computed per ray they were ~15% of the
+    stage's arithmetic besides the rays; per call, 5% of the light's reach rounds at 200k pieces)."""
     piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
-    return np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)
+    frames = np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)
+    return np.ascontiguousarray(frames.T)
 
 
 def form_factors(
@@ -85,14 +87,20 @@ def form_factors(
         origins, piece = sample_elements(elements, sides % n, uv_origin, np.float32)
         ray_piece = piece.reshape(-1)
         ray_piece += pieces_total * np.repeat(sides >= n, k)
-        frame = np.take(frames, ray_piece, axis=0)
-        del piece, ray_piece
-        dirs = cosine_directions(frame[:, 6:], uv_direction.reshape(-1, 1, 2),
-                                 (frame[:, :3], frame[:, 3:6])).reshape(-1, 3)
+        # cosine-weighted directions about each ray's piece side, coordinate by coordinate from 1-D gathers
+        # of the frames' rows (strided (rays, 9) columns ran numpy's loops ~2× slower)
+        x, y, z = cosine_local(uv_direction.reshape(-1, 2))
+        dirs = np.empty((len(ray_piece), 3), dtype=np.float32)
         origins = origins.reshape(-1, 3)
-        for j in range(3):  # lifted off the surface along the side's normal
-            origins[:, j] += eps * frame[:, 6 + j]
-        del frame
+        for j in range(3):
+            normal = frames[6 + j].take(ray_piece)
+            c = x * frames[j].take(ray_piece)
+            c += y * frames[3 + j].take(ray_piece)
+            c += z * normal
+            dirs[:, j] = c
+            normal *= eps
+            origins[:, j] += normal  # lifted off the surface along the side's normal
+        del piece, ray_piece, x, y, z
         return _tally_hits(elements, caster, origins, dirs, m, k, dtype)
 
     def tally(index: int):
