@@ -460,6 +460,31 @@ def piece_corner_rows(elements: Elements) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1]], axis=1).T)
 
 
+FEW_PIECES = 4  # elements of at most this many pieces pick them by comparisons, not a binary search
+
+
+def _pick_pieces(cum: np.ndarray, start: np.ndarray, end: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The piece p of each sample (M, S) with cum[p] <= u < cum[p + 1], within its element's pieces
+    start..end − 1 (M,): what ``searchsorted(cum[1:], u, "right")`` clipped to them gives. An element of at
+    most FEW_PIECES pieces (95% of the living room's) counts the boundaries below u, one broadcast
+    comparison per boundary; the rest search (a binary search over all pieces per sample was half of
+    the points' placement)."""
+    count = end - start
+    piece = np.repeat(start, u.shape[1]).reshape(u.shape)
+    for j in range(1, FEW_PIECES):
+        has = count > j
+        if not has.any():
+            break
+        bound = np.where(has, cum.take(np.minimum(start + j, len(cum) - 1)), np.inf)
+        piece += u >= bound[:, None]
+    many = np.flatnonzero(count > FEW_PIECES)
+    if len(many):
+        found = np.searchsorted(cum[1:], u[many], side="right")
+        np.clip(found, start[many, None], end[many, None] - 1, out=found)
+        piece[many] = found
+    return piece
+
+
 def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=np.float64,
                     corners: np.ndarray | None = None):
     """Uniform points on elements ``elem`` (M,) from unit-square samples ``uv`` (M, S, 2), stratified
@@ -474,10 +499,9 @@ def sample_elements(elements: Elements, elem: np.ndarray, uv: np.ndarray, dtype=
     u = uv[..., 0].astype(np.float64)  # the piece is picked in float64: a float32 sum of 10^5 areas is too coarse
     u *= el.area[elem][:, None]
     u += cum[start][:, None]
-    piece = np.searchsorted(cum[1:], u, side="right")
-    np.clip(piece, start[:, None], el.piece_start[elem + 1][:, None] - 1, out=piece)
-    a = el.piece_area[piece]
-    u -= cum[piece + 1] - a
+    piece = _pick_pieces(cum, start, el.piece_start[elem + 1], u)
+    a = el.piece_area.take(piece)
+    u -= cum.take(piece + 1) - a
     u /= a
     np.clip(u, 0.0, 1.0 - 1e-7, out=u)
     np.sqrt(u, out=u)
