@@ -215,13 +215,14 @@ def _point_geometry(caster: RayCaster, points, eps: float, light_pos, soft_radiu
     r2 += soft_radius**2
     cos /= r2
     g = np.where(blocked, 0.0, cos)
-    element, sample = np.nonzero(g)
     n, samples = g.shape
-    gs = g[element, sample]
-    rs = r[element, sample]
+    at = np.flatnonzero(g)  # the reached samples, flat (one gather each below, not 2-D fancy indexing)
+    element = at // samples
+    gs = g.reshape(-1).take(at)
+    rs = r.reshape(-1).take(at)
     direction = np.empty((len(gs), 3), dtype=np.float32)
     for j in range(3):
-        direction[:, j] = -v[j][element, sample] / rs
+        direction[:, j] = -v[j].reshape(-1).take(at) / rs
     return SampleGeometry(
         direction=direction, g=np.abs(gs), side=np.where(gs > 0, element, n + element), sides=2 * n,
         samples=samples,
@@ -499,11 +500,14 @@ def polygon_factor_pairs(points: np.ndarray, normals: np.ndarray, tris: np.ndarr
 
 def _lambert(poly: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """½ |Σ_edges β_i n·γ̂_i| of closed polygons (Q, K, 3) relative to their receivers."""
-    nxt = np.roll(poly, -1, axis=-2)
-    c = np.cross(poly, nxt)
-    cn = np.linalg.norm(c, axis=-1)
-    beta = np.arctan2(cn, np.einsum("qkd,qkd->qk", poly, nxt))
-    proj = np.einsum("qkd,qd->qk", c, normals) / np.where(cn > 0, cn, 1.0)
+    # coordinate by coordinate (np.cross and einsum over (Q, K, 3) arrays were half of the closed form)
+    p = [poly[..., j] for j in range(3)]
+    q = [np.roll(c, -1, axis=-1) for c in p]  # each edge's end
+    c = [p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]]  # p × q
+    cn = np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    beta = np.arctan2(cn, p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
+    proj = c[0] * normals[:, None, 0] + c[1] * normals[:, None, 1] + c[2] * normals[:, None, 2]
+    proj /= np.where(cn > 0, cn, 1.0)
     return 0.5 * np.abs(np.sum(beta * proj, axis=-1))
 
 
