@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .meshing import Elements, sample_elements
 from .raycast import RayCaster
-from .sampling import cosine_directions, cosine_local, orthonormal_frames, stratified_unit_square
+from .sampling import PERMUTATION_BANK, cosine_directions, cosine_local, orthonormal_frames, stratified_unit_square
 
 RAYS_PER_CHUNK = 1 << 19  # rays per chunk of sides: each chunk its own generator
 RAYS_PER_BLOCK = 1 << 17  # rays sampled, cast and tallied at once within a chunk (~15 MB of arrays)
@@ -108,7 +108,8 @@ def form_factors(
         rng = np.random.default_rng([seed, int(sides[0])])
         m = len(sides)
         # Stratify origins and directions independently; strata are paired in random order.
-        uv_origin, uv_direction = stratified_unit_square(rng, m, k), stratified_unit_square(rng, m, k)
+        uv_origin, uv_direction = (stratified_unit_square(rng, m, k, PERMUTATION_BANK),
+                                    stratified_unit_square(rng, m, k, PERMUTATION_BANK))
         # the chunk's rays cast in blocks: the same rays and tallies, a quarter of the arrays per thread
         step = max(1, RAYS_PER_BLOCK // k)
         parts = [cast(sides[a:a + step], uv_origin[a:a + step], uv_direction[a:a + step]) for a in range(0, m, step)]

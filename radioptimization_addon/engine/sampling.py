@@ -9,21 +9,23 @@ import functools
 
 import numpy as np
 
-PERMUTATION_BANK = 256  # cell orders drawn per call; more rows pick theirs from these at random
+PERMUTATION_BANK = 256  # the form-factor chunks' cell orders: drawn per call, more rows pick from them
 
 
-def stratified_unit_square(rng: np.random.Generator, count: int, samples: int) -> np.ndarray:
+def stratified_unit_square(rng: np.random.Generator, count: int, samples: int,
+                           bank: int | None = None) -> np.ndarray:
     """(count, samples, 2) jittered-grid samples of [0,1)², one independent jitter per row.
 
     The grid is ceil(sqrt(samples)) wide; each row takes ``samples`` of its cells in a random order, so
     sample j of one pattern is uncorrelated with sample j of another (patterns are paired index by index:
-    origins with directions, receiver points with emitter points). The orders: up to PERMUTATION_BANK
-    independent permutations, one per row; more rows each pick one of them at random (a row's pattern
-    has the same distribution, its jitter stays its own; drawing a permutation per row was ~15% of the
-    form factors' arithmetic besides the rays). Up to PERMUTATION_BANK rows draw the same bits as before.
+    origins with directions, receiver points with emitter points). The orders: one independent
+    permutation per row, or with ``bank``, up to ``bank`` of them and the further rows each pick one of
+    those at random (a row's pattern has the same distribution, its jitter stays its own; a permutation
+    per row was ~15% of the form factors' arithmetic besides the rays). Up to ``bank`` rows draw the same
+    bits either way.
     """
     m = int(np.ceil(np.sqrt(samples)))
-    bank = min(count, PERMUTATION_BANK)
+    bank = count if bank is None else min(count, bank)
     order = rng.permuted(np.broadcast_to(np.arange(m * m, dtype=np.int32), (bank, m * m)), axis=1)[:, :samples]
     cells = _grid_cells(m).take(order, axis=0)  # the cells' corners (column, row) (bank, samples, 2)
     jitter = rng.random((count, samples, 2), dtype=np.float32)
