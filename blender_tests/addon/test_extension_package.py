@@ -103,7 +103,7 @@ def test_bundled_requirements_leave_out_what_blender_ships():
     for line in LINES:
         reqs = {build_extension.Requirement(r).name: str(build_extension.Requirement(r).specifier)
                 for r in build_extension.bundled_requirements(line, DEPENDENCIES)}
-        assert set(reqs) == {"scipy", "embreex", "colour-science", "pillow"}, line
+        assert set(reqs) == {"scipy", "embreex", "colour-science", "pillow", "threadpoolctl"}, line
         # Blender 4.2 ships numpy 1.24.3, too old for scipy 1.17; the 3.13 line bundles what it tests.
         assert reqs["scipy"] == {"3.11": "==1.15.3", "3.13": "==1.18.1"}[line.python]
     for name in ("numpy", "bpy", "requests", "certifi", "idna", "urllib3", "charset-normalizer", "cython",

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..engine import report as report_module
 from ..engine import spec as spec_module
+from ..engine.blas_threads import one_blas_thread
 from ..engine.errors import InputError, one_line
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
@@ -224,7 +225,8 @@ def run(argv: list[str]) -> int:
         outputs = output_files.plan_outputs(
             input_path=input_path, spec_path=args.spec, out=args.out, report=args.report, images=args.images,
             picture_names=picture_names(args.solve_only, cycles), overwrite_input=args.overwrite_input)
-        return _run(args, progress, input_path, outputs, override)
+        with one_blas_thread():  # the job's results do not depend on the core count (blas_threads.py)
+            return _run(args, progress, input_path, outputs, override)
     except InputError as exc:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT

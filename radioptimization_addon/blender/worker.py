@@ -10,6 +10,7 @@ import time
 import traceback
 from dataclasses import dataclass, field
 
+from ..engine.blas_threads import one_blas_thread
 from ..engine.errors import Cancelled, InputError
 
 
@@ -42,7 +43,8 @@ class Worker:
 
     def _run(self):
         try:
-            result = self.target(self.report, self.cancelled)
+            with one_blas_thread():  # Blender's numpy starts with a BLAS thread per core (blas_threads.py)
+                result = self.target(self.report, self.cancelled)
         except Cancelled:
             self.queue.put(Message("cancelled"))
         except InputError as exc:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import light_units
+from .blas_threads import with_one_blas_thread
 from .errors import InputError
 from .goals import BoundGoal
 from .objectives import PERCEPTUAL_TERMS, Measures, Objective, TermLibrary
@@ -173,6 +174,7 @@ class StudyDriver:
         self.warnings: list[str] = []
         check_scene(design, self.scene)
 
+    @with_one_blas_thread
     def build_model(self) -> RadiosityModel:
         if self.model is None:
             t0 = time.perf_counter()
@@ -180,6 +182,7 @@ class StudyDriver:
             self.seconds["form_factors"] = time.perf_counter() - t0
         return self.model
 
+    @with_one_blas_thread
     def solve_baseline(self) -> StateSummary:
         """The scene's own state: solution and summary (objective of the problem's own terms)."""
         model = self.build_model()

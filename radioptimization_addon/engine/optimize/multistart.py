@@ -66,6 +66,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blas_threads import one_blas_thread, with_one_blas_thread
 from ..problem import OptimizerOptions
 from ..radiosity import Solution
 from ..raycast import default_threads
@@ -293,6 +294,8 @@ _WORKER_PROBLEM = None  # the problem of a worker process (_init_worker)
 
 def _init_worker(path: str):
     global _WORKER_PROBLEM
+    # one BLAS thread for the worker's life, as in the calling process's optimize (blas_threads.py)
+    one_blas_thread().__enter__()
     with open(path, "rb") as f:
         _WORKER_PROBLEM = pickle.load(f)
 
@@ -374,6 +377,7 @@ class _Starts:
         return cancelled
 
 
+@with_one_blas_thread
 def optimize(
     problem: BoundProblem,
     method: str = "lbfgsb",
