@@ -322,6 +322,60 @@ def test_a_slow_system_converges_over_restarts_to_an_exact_solve():
         np.testing.assert_allclose(x[:, c], exact, rtol=1e-9)
 
 
+def test_span_solves_in_row_chunks_do_not_depend_on_threads(monkeypatch):
+    """lockstep_gmres's bookkeeping in row chunks and channel by channel on the products' thread pool:
+    the chunks are fixed by n, so solves from a span (recycling, forward and adjoint) give the same bits
+    on 1, 2 or 3 threads, and meet their tolerance."""
+    from radioptimization_addon.engine import solver
+
+    monkeypatch.setattr(solver, "GMRES_CHUNK_ROWS", 1000)  # 6000 rows: 4 chunks
+    assert len(solver._chunks(6000)) == solver.GMRES_CHUNKS == 4
+    F = _random_transport_matrix()
+    n = F.shape[0]
+    rng = np.random.default_rng(11)
+    rho = rng.uniform(0.2, 0.9, (n, 3))
+    rhs = [rng.random((n, 3)) for _ in range(3)]
+    out = {}
+    for threads in (1, 2, 3):
+        tr = solver.Transport(F, tolerance=1e-9, threads=threads)
+        assert (tr.F.pool is None) == (threads == 1)
+        forward, adjoint = solver.SolutionSpan(n, size=4), solver.SolutionSpan(n, size=4)
+        results = []
+        for i, b in enumerate(rhs):
+            r = rho * (1 - 0.1 * i)  # reflectance changes between solves: the spans' fit is made again
+            x, info = tr.solve(r, b, x0=forward)
+            lam, info_t = tr.solve_adjoint(r, b, x0=adjoint)
+            assert info.converged and info_t.converged
+            for c in range(3):
+                assert np.linalg.norm(b[:, c] - (x[:, c] - r[:, c] * (F @ x[:, c]))) <= 2e-9 * np.linalg.norm(b[:, c])
+            # the returned residual is GMRES's last check, ‖b − (x − r ∘ F x)‖ / ‖b‖ with its product F x
+            assert info.residual == pytest.approx(float(np.max(
+                np.linalg.norm(b - (x - r * info.product), axis=0) / np.linalg.norm(b, axis=0))), rel=1e-6)
+            results += [x, lam, info.product]
+        out[threads] = results
+    for threads in (2, 3):
+        for a, b in zip(out[1], out[threads], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_spread_keeps_the_rows_sub_blocks_and_stays_exact(threads):
+    """transpose_rows keeps the sub-blocks of the rows it read: asked again for the same rows, for other
+    rows and for the first ones again (new values each time), it is still Fᵀ g."""
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix()
+    n = F.shape[0]
+    rng = np.random.default_rng(9)
+    tr = Transport(F, threads=threads)
+    first, second = np.sort(rng.choice(n, 30, replace=False)), np.sort(rng.choice(n, 50, replace=False))
+    for rows in (first, first, second, first, second):
+        g = np.zeros((n, 3))
+        g[rows] = rng.random((len(rows), 3))
+        np.testing.assert_allclose(tr.spread(g), F.T @ g, rtol=1e-12, atol=1e-14)
+    assert len(tr.F._rows_cache) == 2  # one entry per set of rows
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 def test_spread_reads_only_the_rows_a_cotangent_touches(threads):
     from radioptimization_addon.engine.solver import Transport

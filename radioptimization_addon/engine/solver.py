@@ -33,6 +33,7 @@ from __future__ import annotations
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,11 +49,19 @@ SPAN_MEMORY = 64_000_000  # bytes per SolutionSpan (12 pairs up to ~110k active 
 SPAN_PARTIAL_ROWS = 0.25
 SPAN_GRAM_REFRESH = 32
 SPREAD_MAX_ROWS = 0.2  # Transport.spread reads only the non-zero rows of F below this fraction of them
+# RowBlocks.transpose_rows keeps the sub-blocks of this many sets of rows, each if within this share of A's
+# non-zeros
+ROWS_CACHE_SIZE = 4
+ROWS_CACHE_SHARE = 0.02
 PARALLEL_MIN_NNZ = 200_000  # smaller products run in the calling thread (pool overhead ~ 50 µs)
 # lockstep_gmres: a Gram–Schmidt pass repeats when the basis's estimated loss of orthogonality would pass
 # this (one pass's own error is ~ROUNDING, times ‖w‖/‖w⊥‖ for the new vector)
 ORTHOGONALITY_LOSS = 1e-8
 ROUNDING = 1e-14
+# lockstep_gmres's bookkeeping (the step's vector updates and Gram–Schmidt) runs in row chunks of at least
+# this many rows, at most GMRES_CHUNKS of them (fixed by n, never by the thread count: the same sums)
+GMRES_CHUNK_ROWS = 16_384
+GMRES_CHUNKS = 4
 
 
 def _row_block(A: sp.csr_matrix, a: int, b: int, dtype=None) -> sp.csr_matrix:
@@ -87,13 +96,31 @@ class RowBlocks:
         return np.concatenate(list(self.pool.map(lambda block: block @ x, self.blocks)))
 
     def transpose_rows(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Aᵀ x for an x that vanishes outside ``rows`` (sorted): only those rows of A are read."""
+        """Aᵀ x for an x that vanishes outside ``rows`` (sorted): only those rows of A are read. The rows'
+        sub-blocks are kept for the last few sets of rows (an optimizer's goals read the same rows at
+        every gradient; taking them out of the blocks was most of the product)."""
         out = np.zeros((self.shape[1],) + x.shape[1:])
+        for local, sub in self._rows_blocks(np.asarray(rows)):
+            out += sub.T @ x[local]
+        return out
+
+    def _rows_blocks(self, rows: np.ndarray) -> list[tuple[np.ndarray, sp.csr_matrix]]:
+        """(rows within the block, those rows of the block) per block that has some of ``rows``."""
+        cache = self.__dict__.setdefault("_rows_cache", {})
+        key = rows.tobytes()
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        parts = []
         for start, block in zip(self.starts, self.blocks, strict=True):
             local = rows[(rows >= start) & (rows < start + block.shape[0])]
             if len(local):
-                out += block[local - start].T @ x[local]
-        return out
+                parts.append((local, block[local - start]))
+        if sum(sub.nnz for _, sub in parts) <= ROWS_CACHE_SHARE * self.nnz:  # kept: small beside A
+            if len(cache) >= ROWS_CACHE_SIZE:
+                cache.pop(next(iter(cache)))
+            cache[key] = parts
+        return parts
 
     def __del__(self):
         if getattr(self, "pool", None) is not None:
@@ -101,7 +128,7 @@ class RowBlocks:
 
     # Sent to a worker process (optimize/multistart.py): the blocks travel, the worker starts its own pool.
     def __getstate__(self):
-        return {k: v for k, v in self.__dict__.items() if k != "pool"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("pool", "_rows_cache")}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -189,6 +216,13 @@ class Recycled:
         return self.gram_pinv @ (self.ay @ v)
 
 
+def _chunks(n: int) -> list[tuple[int, int]]:
+    """lockstep_gmres's row chunks for n rows (a function of n alone)."""
+    count = max(1, min(GMRES_CHUNKS, n // GMRES_CHUNK_ROWS))
+    edges = [n * i // count for i in range(count + 1)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
 class KrylovWork:
     """The buffers of lockstep_gmres, kept between solves (per thread): allocating them per step (fresh
     pages of a few MB each) took as long as the arithmetic on them (measured on the living room at 67k
@@ -213,7 +247,7 @@ class KrylovWork:
 
 def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol: np.ndarray, restart: int,
                    max_steps: int, recycled: list[Recycled | None] | None = None, work: KrylovWork | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, int, bool]:
+                   ) -> tuple[np.ndarray, np.ndarray, int, bool, np.ndarray]:
     """Solve (I − diag(r_c) M) y_c = b_c for the columns c of (n, k) ``r`` and ``b`` at once: restarted
     GMRES, one Krylov space per column, all extended by one product M @ (n, k) per step (one pass over
     the matrix for all columns: ~2× the cost of a one-column product for three). A column stops when
@@ -221,11 +255,14 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     (kept, so no product of its own), and the next cycle checks the residual b − (y − r ∘ M y).
     ``recycled[c]``: earlier solutions of column c's system; each cycle that has not converged starts
     from the least-residual combination of them (their products are known: no product). Returns (y,
-    M y, steps summed over the columns, converged), y and M y (n, k) as views of (k, n) rows: inside,
-    the columns are rows, so every update is contiguous; only the product's input and output are
-    (n, k). Classical Gram–Schmidt as batched matrix products on reused buffers (``work``), repeated
-    only when the basis's estimated loss of orthogonality would pass ``ORTHOGONALITY_LOSS`` (each pass
-    multiplies it by ‖w‖ / ‖w⊥‖)."""
+    M y, steps summed over the columns, converged, the residual norms ‖b_c − (y_c − r_c ∘ M y_c)‖ (k,)),
+    y and M y (n, k) as views of (k, n) rows: inside, the columns are rows, so every update is
+    contiguous; only the product's input and output are (n, k). Classical Gram–Schmidt as batched matrix
+    products on reused buffers (``work``), repeated only when the basis's estimated loss of orthogonality
+    would pass ``ORTHOGONALITY_LOSS`` (each pass multiplies it by ‖w‖ / ‖w⊥‖). With M's thread pool
+    (RowBlocks), a step's vector work runs in fixed row chunks (``_chunks``) and the recycling and
+    corrections column by column, so that the second core does not idle between products; the result
+    is the same for any thread count."""
     n, k = b.shape
     work = work if work is not None else KrylovWork()
     recycled = recycled if recycled is not None else [None] * k
@@ -238,8 +275,76 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     steps = np.zeros(k, dtype=np.int64)
     V = work.get("basis", (k, restart + 1, n))  # the Krylov bases, one per column (rows)
     MV = work.get("products", (k, restart, n))  # M v_j of each step: the correction's product without a new one
-    x, w, u = work.get("x", (n, k)), work.get("w", (k, n)), work.get("u", (k, 1, n))
-    res = work.get("residual", (k, n))
+    x, w, res = work.get("x", (n, k)), work.get("w", (k, n)), work.get("residual", (k, n))
+    # The bookkeeping of a step, row chunk by row chunk in M's thread pool (numpy releases the GIL): the
+    # chunks depend on n alone and their partial sums are added in chunk order, so the result does not
+    # depend on the thread count.
+    pool = getattr(M, "pool", None) if n >= GMRES_CHUNK_ROWS else None
+    chunks = _chunks(n)
+
+    def each(f) -> list:
+        return each_column(f, chunks)
+
+    def each_column(f, items: list) -> list:
+        """f over items (row chunks, or columns: each column's work is the same on any thread)."""
+        return list(pool.map(f, items)) if pool is not None and len(items) > 1 else [f(i) for i in items]
+
+    def total(parts: list) -> np.ndarray:
+        out = parts[0]
+        for part in parts[1:]:
+            out = out + part
+        return out
+
+    def scale_into_basis(src: np.ndarray, j: int, scale: np.ndarray):
+        """v_j = src · scale per column, and x = v_jᵀ: the next product's input."""
+        def run(ab):
+            a, b = ab
+            np.multiply(src[:, a:b], scale[:, None], out=V[:, j, a:b])
+            np.copyto(x[a:b], V[:, j, a:b].T)
+        each(run)
+
+    def step_parts(product: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """M v_j kept, w = A v_j = v_j − r ∘ M v_j; returns ‖w‖² and the projections h = V_{≤j} w."""
+        def run(ab):
+            a, b = ab
+            mv, wc = MV[:, j, a:b], w[:, a:b]
+            np.copyto(mv, product[a:b].T)
+            np.multiply(rt[:, a:b], mv, out=wc)
+            np.subtract(V[:, j, a:b], wc, out=wc)
+            return np.einsum("kn,kn->k", wc, wc), np.matmul(V[:, : j + 1, a:b], wc[:, :, None])[:, :, 0]
+        parts = each(run)
+        return total([p[0] for p in parts]), total([p[1] for p in parts])
+
+    def project(j: int) -> np.ndarray:
+        """h = V_{≤j} w (a second Gram–Schmidt pass)."""
+        return total(each(lambda ab: np.matmul(V[:, : j + 1, ab[0]:ab[1]], w[:, ab[0]:ab[1], None])[:, :, 0]))
+
+    def orthogonalize(h: np.ndarray, j: int) -> np.ndarray:
+        """w −= hᵀ V_{≤j}; returns ‖w‖²."""
+        def run(ab):
+            a, b = ab
+            wc = w[:, a:b]
+            wc -= np.matmul(h[:, None, :], V[:, : j + 1, a:b])[:, 0]
+            return np.einsum("kn,kn->k", wc, wc)
+        return total(each(run))
+
+    def recycle(c: int, beta: np.ndarray):
+        """Column c from the least-residual combination of its recycled solutions, and its residual."""
+        space = recycled[c]
+        alpha = space.coefficients(res[c])
+        y[c] += alpha @ space.y
+        p[c] += alpha @ space.my
+        np.multiply(rt[c], p[c], out=res[c])
+        res[c] += bt[c]
+        res[c] -= y[c]
+        beta[c] = np.sqrt(res[c] @ res[c])
+
+    def correct(c: int, m: np.ndarray, H: np.ndarray, g: np.ndarray):
+        """Column c's correction from its m[c] steps of this cycle."""
+        z = solve_triangular(H[c, : m[c], : m[c]], g[c, : m[c]])
+        y[c] += z @ V[c, : m[c]]
+        p[c] += z @ MV[c, : m[c]]  # M of the correction, from the steps' own products
+
     while True:
         np.multiply(rt, p, out=res)  # res = b − (y − r ∘ p)
         res += bt
@@ -247,20 +352,12 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
         beta = np.sqrt(np.einsum("kn,kn->k", res, res))
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
-            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol))
-        for c, space in enumerate(recycled):
-            if space is not None and active[c]:
-                alpha = space.coefficients(res[c])
-                y[c] += alpha @ space.y
-                p[c] += alpha @ space.my
-                np.multiply(rt[c], p[c], out=res[c])
-                res[c] += bt[c]
-                res[c] -= y[c]
-                beta[c] = np.sqrt(res[c] @ res[c])
+            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol)), beta
+        each_column(partial(recycle, beta=beta), [c for c in range(k) if recycled[c] is not None and active[c]])
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
-            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol))
-        np.multiply(res, (active / np.where(active, beta, 1.0))[:, None], out=V[:, 0])
+            return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol)), beta
+        scale_into_basis(res, 0, active / np.where(active, beta, 1.0))
         H = np.zeros((k, restart + 1, restart))
         g = np.zeros((k, restart + 1))
         g[:, 0] = np.where(active, beta, 0.0)
@@ -268,24 +365,16 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
         used = np.zeros(k, dtype=np.int64)  # this cycle's steps per column
         loss = np.zeros(k)  # the basis's estimated loss of orthogonality, per column
         for j in range(restart):
-            np.copyto(x, V[:, j].T)
-            np.copyto(MV[:, j], np.asarray(M @ x).T)
-            np.multiply(rt, MV[:, j], out=w)
-            np.subtract(V[:, j], w, out=w)  # A v_j, (k, n)
-            basis = V[:, : j + 1]
-            before = np.sqrt(np.einsum("kn,kn->k", w, w))
-            h = np.matmul(basis, w[:, :, None])[:, :, 0]
-            np.matmul(h[:, None, :], basis, out=u)
-            np.subtract(w, u[:, 0], out=w)
-            after = np.sqrt(np.einsum("kn,kn->k", w, w))
+            product = np.asarray(M @ x)
+            before, h = step_parts(product, j)
+            before = np.sqrt(before)
+            after = np.sqrt(orthogonalize(h, j))
             growth = before / np.maximum(after, 1e-300)
             estimate = (loss + ROUNDING) * growth
             if np.any(active & (estimate > ORTHOGONALITY_LOSS)):  # orthogonalize once more
-                h2 = np.matmul(basis, w[:, :, None])[:, :, 0]
-                np.matmul(h2[:, None, :], basis, out=u)
-                np.subtract(w, u[:, 0], out=w)
+                h2 = project(j)
                 h += h2
-                again = np.sqrt(np.einsum("kn,kn->k", w, w))
+                again = np.sqrt(orthogonalize(h2, j))
                 estimate = np.maximum(loss, ROUNDING * after / np.maximum(again, 1e-300))
                 after = again
             loss = np.maximum(loss, estimate)
@@ -306,15 +395,10 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             steps += active
             breakdown = after <= 1e-14 * np.maximum(before, 1e-300)
             active &= (np.abs(g[:, j + 1]) > atol) & ~breakdown & (steps < max_steps)
-            np.multiply(w, (active / np.where(active, after, 1.0))[:, None], out=V[:, j + 1])
             if not active.any():
                 break
-        for c in range(k):
-            m = int(used[c])
-            if m:
-                z = solve_triangular(H[c, :m, :m], g[c, :m])
-                y[c] += z @ V[c, :m]
-                p[c] += z @ MV[c, :m]  # M of the correction, from the steps' own products
+            scale_into_basis(w, j + 1, active / np.where(active, after, 1.0))
+        each_column(partial(correct, m=used, H=H, g=g), [c for c in range(k) if used[c]])
 
 
 @dataclass
@@ -351,6 +435,13 @@ class Transport:
             return self.FT @ g
         return self.F.transpose_rows(g, rows)
 
+    def map(self, f, items: list) -> list:
+        """[f(item) for item in items], in the products' thread pool when it has one (numpy releases the
+        GIL on large arrays: e.g. the spots of an optimizer's evaluation, variables.py). Each f must
+        give the same result on any thread."""
+        pool = self.F.pool
+        return list(pool.map(f, items)) if pool is not None and len(items) > 1 else [f(i) for i in items]
+
     def gather(self, x: np.ndarray) -> np.ndarray:
         """F @ x for (n, 3) x: irradiance gathered from radiosities x."""
         return self.F @ x
@@ -372,27 +463,31 @@ class Transport:
         lit = [c for c in range(rhs.shape[1]) if np.any(t[:, c])]
         if not lit:
             return out, SolveInfo(0, 0.0, True, product)
-        t = np.ascontiguousarray(t[:, lit], dtype=np.float64)
-        r = np.ascontiguousarray(rho[:, lit], dtype=np.float64)
+        # (n, k) views of (k, n) rows, the layout lockstep_gmres works in (no second copy there)
+        t = np.ascontiguousarray(t.T[lit], dtype=np.float64).T
+        r = np.ascontiguousarray(rho.T[lit], dtype=np.float64).T
         guess, recycled = None, None
-        if span is not None:
-            recycled = [span.recycled(c, r[:, i]) for i, c in enumerate(lit)]
+        if span is not None:  # the channels side by side (each channel's work is its own)
+            recycled = self.map(lambda ic: span.recycled(ic[1], r[:, ic[0]]), list(enumerate(lit)))
         elif x0 is not None:
             guess = (rho * x0 if adjoint else x0)[:, lit]
-        t_norm = np.linalg.norm(t, axis=0)
+        t_norm = np.sqrt(np.einsum("kn,kn->k", t.T, t.T))
         atol = tol * t_norm
         if chain_channels and not adjoint and span is None and x0 is None and len(lit) > 1:
             # the first channel alone, the others from its solution scaled by the ratio of right-hand sides
-            y0, p0, steps0, ok0 = lockstep_gmres(M, r[:, :1], t[:, :1], None, atol[:1], RESTART, self.max_iterations)
+            y0, p0, steps0, ok0, beta0 = lockstep_gmres(M, r[:, :1], t[:, :1], None, atol[:1], RESTART,
+                                                        self.max_iterations)
             prev = rhs[:, lit[0]]
             ratio = np.divide(rhs[:, lit[1:]], prev[:, None], out=np.zeros((len(prev), len(lit) - 1)),
                               where=prev[:, None] != 0)
-            y1, p1, steps1, ok1 = lockstep_gmres(M, r[:, 1:], t[:, 1:], y0 * ratio, atol[1:], RESTART,
-                                                 self.max_iterations)
+            y1, p1, steps1, ok1, beta1 = lockstep_gmres(M, r[:, 1:], t[:, 1:], y0 * ratio, atol[1:], RESTART,
+                                                        self.max_iterations)
             y, p, steps, ok = np.hstack([y0, y1]), np.hstack([p0, p1]), steps0 + steps1, ok0 and ok1
+            beta = np.concatenate([beta0, beta1])
         else:
-            y, p, steps, ok = lockstep_gmres(M, r, t, guess, atol, RESTART, self.max_iterations, recycled, self._work)
-        residual = np.linalg.norm(t - (y - r * p), axis=0) / t_norm
+            y, p, steps, ok, beta = lockstep_gmres(M, r, t, guess, atol, RESTART, self.max_iterations, recycled,
+                                                   self._work)
+        residual = beta / t_norm  # GMRES's last check: ‖t − (y − r ∘ p)‖ per channel
         out[:, lit] = rhs[:, lit] + p if adjoint else y
         product[:, lit] = p
         if span is not None:

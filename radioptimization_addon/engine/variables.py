@@ -394,11 +394,16 @@ class VariableSet:
                 reflectance[r.elements] = r.base * (x[r.index] / r.start_luminance)
         units = list(self.base_units)
         directions, exponents = {}, {}
-        for k, spot in self.spots.items():
+
+        def spot_unit(k: int):
+            spot = self.spots[k]
             direction, _, _ = self._direction(spot, x)
             n = self._exponent(spot, x)
-            src = self.model.sources[k]
-            units[k] = src.cosn_unit(direction, n)[:, None] * spot.color[None, :]
+            return direction, n, self.model.sources[k].cosn_unit(direction, n)[:, None] * spot.color[None, :]
+
+        spots = list(self.spots)  # the spots side by side (each is its own Source's work)
+        for k, (direction, n, unit) in zip(spots, self.model.transport.map(spot_unit, spots), strict=True):
+            units[k] = unit
             directions[k], exponents[k] = direction, n
         return LightingState(
             strengths, reflectance, units, self.base_flux_per_strength.copy(), directions, exponents
@@ -425,27 +430,37 @@ class VariableSet:
         grad = np.zeros(self.size)
         d_all = np.zeros((2 * model.elements.count, 3))  # over all sides: a dot with each unit, no gathers
         d_all[active] = d_direct
-        for i, k in self._power:
-            g = float(np.vdot(d_all, state.units[k]))
-            e = self._emission_unit.get(k)
+
+        def power(item: tuple[int, int]) -> float:
+            g = float(np.vdot(d_all, state.units[item[1]]))
+            e = self._emission_unit.get(item[1])
             if e is not None:
                 g += float(np.sum(d_emission * e))
-            if d_strength is not None:
-                g += float(d_strength[k])
-            grad[i] = g
-        for r in self._reflectance:
-            if d_side_reflectance is not None:
-                grad[r.index] = float(np.sum(d_side_reflectance[r.sides] * r.side_base)) / r.start_luminance
-        for k, spot in self.spots.items():
-            if spot.direction_index is None and spot.exponent_index is None:
-                continue
+            return g
+
+        def shape(k: int) -> tuple:
+            spot = self.spots[k]
             weight = state.strengths[k] * (d_all @ spot.color)
             direction, dv_du, dv_dv = self._direction(spot, x)
             d_dir, d_exp = model.sources[k].cosn_gradients(direction, self._exponent(spot, x), weight,
                                                            spot.exponent_index is not None)
+            return float(d_dir @ dv_du), float(d_dir @ dv_dv), d_exp
+
+        # the powers' dot products and the spots' shape gradients side by side (model.transport.map)
+        shaped = [k for k, spot in self.spots.items()
+                  if spot.direction_index is not None or spot.exponent_index is not None]
+        parts = model.transport.map(lambda job: power(job[1]) if job[0] else shape(job[1]),
+                                    [(True, item) for item in self._power] + [(False, k) for k in shaped])
+        for (i, k), g in zip(self._power, parts, strict=False):
+            grad[i] = g + (float(d_strength[k]) if d_strength is not None else 0.0)
+        for r in self._reflectance:
+            if d_side_reflectance is not None:
+                grad[r.index] = float(np.sum(d_side_reflectance[r.sides] * r.side_base)) / r.start_luminance
+        for k, (du, dv, d_exp) in zip(shaped, parts[len(self._power):], strict=True):
+            spot = self.spots[k]
             if spot.direction_index is not None:
-                grad[spot.direction_index] = float(d_dir @ dv_du)
-                grad[spot.direction_index + 1] = float(d_dir @ dv_dv)
+                grad[spot.direction_index] = du
+                grad[spot.direction_index + 1] = dv
             if spot.exponent_index is not None:
                 grad[spot.exponent_index] = d_exp
         return grad
