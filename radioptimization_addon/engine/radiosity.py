@@ -256,8 +256,10 @@ class RadiosityModel:
         self.primary_is_back = use_back
         self._interp = None
         self._adjacency = None
-        self._visible = None  # element indices with a visible side, and those sides (element_values)
+        self._visible = None  # element indices with a visible side, and those sides (visible_sides)
         self._visible_side = None
+        self._hidden = None  # elements without one, and each element's side or 0 (element_values)
+        self._element_side = None
 
     def _refine(self, progress) -> None:
         """Refine this model's light mesh where its elements miss the point-evaluated direct light by more
@@ -374,7 +376,7 @@ class RadiosityModel:
 
     def side_values(self, per_element: np.ndarray) -> np.ndarray:
         """Broadcast a per-element (N, ...) array to the active sides."""
-        return per_element[self.side_element]
+        return np.take(per_element, self.side_element, axis=0)  # as fancy indexing, ~5× faster
 
     def emission(self, strengths: np.ndarray | None = None) -> np.ndarray:
         """Emitted exitance E (na, 3) of the active sides: π·radiance·strength, both sides of emitters."""
@@ -424,11 +426,24 @@ class RadiosityModel:
     # ---- results on elements, objects and corners ----
     def element_values(self, side_array: np.ndarray) -> np.ndarray:
         """Per element (N, 3) values of the visible side (zeros where no side is active)."""
+        if self._hidden is None:
+            self._hidden = np.flatnonzero(self.primary < 0)
+            self._element_side = np.where(self.primary >= 0, self.primary, 0)
+        side_array = np.asarray(side_array, dtype=np.float64)
+        if not len(side_array):  # no active side
+            return np.zeros((self.elements.count,) + side_array.shape[1:])
+        out = np.take(side_array, self._element_side, axis=0)  # one gather
+        out[self._hidden] = 0.0
+        return out
+
+    def visible_sides(self, per_element: np.ndarray) -> np.ndarray:
+        """The active sides' (na, 3) values that are each element's value on its visible side and zero on
+        the other sides: the transpose of element_values (e.g. a cotangent on the elements)."""
         if self._visible is None:
-            self._visible = np.nonzero(self.primary >= 0)[0]
+            self._visible = np.flatnonzero(self.primary >= 0)
             self._visible_side = self.primary[self._visible]
-        out = np.zeros((self.elements.count,) + side_array.shape[1:])
-        out[self._visible] = side_array[self._visible_side]
+        out = np.zeros((self.n_active,) + per_element.shape[1:])
+        out[self._visible_side] = per_element[self._visible]
         return out
 
     @property

@@ -337,11 +337,8 @@ class BoundProblem:
                 grad[i] = ds[src]
             return grad + d_points
         na = model.n_active
-        g_b = np.zeros((na, 3))
-        g_i = np.zeros((na, 3))
-        ok = model.primary >= 0
-        g_b[model.primary[ok]] = d_b[ok]
-        g_i[model.primary[ok]] = cot.irradiance[ok]
+        g_b = model.visible_sides(d_b)
+        g_i = model.visible_sides(cot.irradiance)
         t0 = time.perf_counter()
         tr = model.transport
         rho = model.side_values(ev.state.reflectance)
