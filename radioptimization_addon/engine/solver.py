@@ -223,6 +223,16 @@ def _chunks(n: int) -> list[tuple[int, int]]:
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
+def _rows_into(buffer: np.ndarray, a: np.ndarray, columns: list[int]) -> np.ndarray:
+    """``buffer`` (k, n) filled with the ``columns`` of (n, ·) ``a`` as rows."""
+    if len(columns) == a.shape[1]:
+        np.copyto(buffer, a.T)
+    else:
+        for i, c in enumerate(columns):
+            np.copyto(buffer[i], a[:, c])
+    return buffer
+
+
 class KrylovWork:
     """The buffers of lockstep_gmres, kept between solves (per thread): allocating them per step (fresh
     pages of a few MB each) took as long as the arithmetic on them (measured on the living room at 67k
@@ -458,14 +468,17 @@ class Transport:
         M = self.FT if adjoint else self.F
         span = x0 if isinstance(x0, SolutionSpan) else None
         t = rho * rhs if adjoint else rhs
-        out = np.array(rhs, dtype=np.float64) if adjoint else np.zeros_like(rhs, dtype=np.float64)
-        product = np.zeros_like(out)  # channels with nothing to solve: y = 0 (adjoint: λ = b)
-        lit = [c for c in range(rhs.shape[1]) if np.any(t[:, c])]
-        if not lit:
-            return out, SolveInfo(0, 0.0, True, product)
-        # (n, k) views of (k, n) rows, the layout lockstep_gmres works in (no second copy there)
-        t = np.ascontiguousarray(t.T[lit], dtype=np.float64).T
-        r = np.ascontiguousarray(rho.T[lit], dtype=np.float64).T
+        lit = np.flatnonzero(np.any(t, axis=0)).tolist()
+        if len(lit) < rhs.shape[1]:  # channels with nothing to solve: y = 0 (adjoint: λ = b)
+            out = np.array(rhs, dtype=np.float64) if adjoint else np.zeros_like(rhs, dtype=np.float64)
+            product = np.zeros_like(out)
+            if not lit:
+                return out, SolveInfo(0, 0.0, True, product)
+        # (n, k) views of (k, n) rows, the layout lockstep_gmres works in (no second copy there), in
+        # buffers kept between solves (fresh pages of a few MB cost as much as filling them)
+        k = len(lit)
+        t = _rows_into(self._work.get("rhs", (k, len(t))), t, lit).T
+        r = _rows_into(self._work.get("rho", (k, len(rho))), rho, lit).T
         guess, recycled = None, None
         if span is not None:  # the channels side by side (each channel's work is its own)
             recycled = self.map(lambda ic: span.recycled(ic[1], r[:, ic[0]]), list(enumerate(lit)))
@@ -488,8 +501,11 @@ class Transport:
             y, p, steps, ok, beta = lockstep_gmres(M, r, t, guess, atol, RESTART, self.max_iterations, recycled,
                                                    self._work)
         residual = beta / t_norm  # GMRES's last check: ‖t − (y − r ∘ p)‖ per channel
-        out[:, lit] = rhs[:, lit] + p if adjoint else y
-        product[:, lit] = p
+        if k == rhs.shape[1]:  # every channel solved: GMRES's own arrays ((n, k) views of its rows)
+            out, product = (rhs + p if adjoint else y), p
+        else:
+            out[:, lit] = rhs[:, lit] + p if adjoint else y
+            product[:, lit] = p
         if span is not None:
             for i, c in enumerate(lit):
                 span.add(c, y[:, i], p[:, i])
