@@ -116,6 +116,21 @@ def model(request):
     )
 
 
+def test_visible_sides_is_the_transpose_of_element_values(model):
+    """The gradient's scatter of element cotangents onto the sides (RadiosityModel.visible_sides) is the
+    transpose of the elements' reading of their visible sides: ⟨element_values(r), d⟩ = ⟨r, visible_sides(d)⟩
+    for any r, d, and it is zero on every side that is no element's visible side."""
+    rng = np.random.default_rng(3)
+    r = rng.standard_normal((model.n_active, 3))
+    d = rng.standard_normal((model.elements.count, 3))
+    sides = model.visible_sides(d)
+    assert np.sum(model.element_values(r) * d) == pytest.approx(np.sum(r * sides), rel=1e-12)
+    shown = np.zeros(model.n_active, dtype=bool)
+    shown[model.primary[model.primary >= 0]] = True
+    assert np.all(sides[~shown] == 0.0)
+    np.testing.assert_array_equal(sides[model.primary[model.primary >= 0]], d[model.primary >= 0])
+
+
 def interior_point(problem, seed=7):
     v = problem.variables
     z = np.random.default_rng(seed).uniform(0.25, 0.75, v.size)
