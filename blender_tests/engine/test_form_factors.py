@@ -390,3 +390,25 @@ def test_spread_reads_only_the_rows_a_cotangent_touches(threads):
     dense = rng.random((n, 3))
     for g in (sparse, dense, np.zeros((n, 3))):
         np.testing.assert_allclose(tr.spread(g), F.T @ g, rtol=1e-12, atol=1e-14)
+
+
+def test_piece_side_frames_are_orthonormal_frames_of_both_sides():
+    """The rays' frames (9, 2P), written row by row, are sampling.orthonormal_frames of the pieces' front
+    and back normals to the bit, and right-handed orthonormal frames."""
+    from radioptimization_addon.engine.form_factors import piece_side_frames
+    from radioptimization_addon.engine.meshing import build_elements
+    from radioptimization_addon.engine.sampling import orthonormal_frames
+
+    meshes = shapes.room_walls((3.0, 2.0, 2.5), 0.5)  # normals ±x, ±y, ±z: both branches of the sign
+    meshes.append(shapes.disk("Tilted", (1.5, 1.0, 1.0), (0.3, -0.5, -0.8), 0.4, segments=24))  # n_z < 0, tilted
+    meshes.append(shapes.disk("Up", (1.0, 0.6, 0.5), (-0.2, 0.7, 0.6), 0.3, segments=12))
+    el = build_elements(Scene(meshes=meshes), 0.3)
+    normal = np.concatenate([el.piece_normal32, -el.piece_normal32])
+    t1, t2 = orthonormal_frames(normal)
+    expected = np.concatenate([t1, t2, normal], axis=1).astype(np.float32).T
+    got = piece_side_frames(el)
+    assert got.shape == (9, 2 * len(el.piece_normal32)) and got.flags.c_contiguous
+    np.testing.assert_array_equal(got, expected)
+    a, b, n = got[0:3].astype(np.float64), got[3:6].astype(np.float64), got[6:9].astype(np.float64)
+    np.testing.assert_allclose(np.cross(a.T, b.T), n.T, atol=1e-6)
+    np.testing.assert_allclose(np.einsum("kn,kn->n", a, n), 0.0, atol=1e-6)

@@ -45,9 +45,19 @@ def piece_side_frames(elements: Elements) -> np.ndarray:
     them: rows 0–2 the first tangent, 3–5 the second, 6–8 the normal; columns < P the pieces' fronts, the
     rest their backs. The form-factor rays gather them per ray (computed per ray they were ~15% of the
     stage's arithmetic besides the rays; per call, 5% of the light's reach rounds at 200k pieces)."""
-    piece_normal = np.concatenate([elements.piece_normal32, -elements.piece_normal32])
-    frames = np.concatenate([*orthonormal_frames(piece_normal), piece_normal], axis=1).astype(np.float32)
-    return np.ascontiguousarray(frames.T)
+    p = len(elements.piece_normal32)
+    out = np.empty((9, 2 * p), dtype=np.float32)
+    for side, normal in ((slice(0, p), elements.piece_normal32), (slice(p, 2 * p), -elements.piece_normal32)):
+        # sampling.orthonormal_frames' arithmetic, written row by row into the output (its (2P, 3) copies
+        # and the transposed one took 1.35 s at a million pieces: a 1.7 s pause of the progress bar)
+        n0, n1, n2 = normal[:, 0], normal[:, 1], normal[:, 2]
+        sign = np.where(n2 >= 0, 1.0, -1.0)
+        a = -1.0 / (sign + n2)
+        b = n0 * n1 * a
+        rows = (1.0 + sign * n0**2 * a, sign * b, -sign * n0, b, sign + n1**2 * a, -n1, n0, n1, n2)
+        for k, row in enumerate(rows):
+            out[k, side] = row
+    return out
 
 
 def form_factors(

@@ -328,6 +328,8 @@ class RadiosityModel:
         todo = np.nonzero(reach)[0]
         start, share = 0.0, 0.95  # of the progress bar: the first round, then each later one of the rest
         frames = piece_side_frames(self.elements) if len(todo) else None  # the rounds share them
+        if progress is not None:
+            progress("form_factors", 0.0)
         while len(todo):
             report = ((lambda f, a=start, w=share: progress("form_factors", RAYS_SHARE * (a + w * f)))
                       if progress else None)
