@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .meshing import Elements, sample_elements
 from .raycast import RayCaster
-from .sampling import PERMUTATION_BANK, cosine_directions, cosine_local, orthonormal_frames, stratified_unit_square
+from .sampling import PERMUTATION_BANK, cosine_directions, cosine_local, stratified_unit_square, tangent_rows
 
 RAYS_PER_CHUNK = 1 << 19  # rays per chunk of sides: each chunk its own generator
 RAYS_PER_BLOCK = 1 << 17  # rays sampled, cast and tallied at once within a chunk (~15 MB of arrays)
@@ -48,14 +48,10 @@ def piece_side_frames(elements: Elements) -> np.ndarray:
     p = len(elements.piece_normal32)
     out = np.empty((9, 2 * p), dtype=np.float32)
     for side, normal in ((slice(0, p), elements.piece_normal32), (slice(p, 2 * p), -elements.piece_normal32)):
-        # sampling.orthonormal_frames' arithmetic, written row by row into the output (its (2P, 3) copies
-        # and the transposed one took 1.35 s at a million pieces: a 1.7 s pause of the progress bar)
+        # written row by row into the output (orthonormal_frames' (2P, 3) copies, a float64 (2P, 9) array
+        # and its transpose took 1.35 s at a million pieces: a 1.7 s pause of the progress bar)
         n0, n1, n2 = normal[:, 0], normal[:, 1], normal[:, 2]
-        sign = np.where(n2 >= 0, 1.0, -1.0)
-        a = -1.0 / (sign + n2)
-        b = n0 * n1 * a
-        rows = (1.0 + sign * n0**2 * a, sign * b, -sign * n0, b, sign + n1**2 * a, -n1, n0, n1, n2)
-        for k, row in enumerate(rows):
+        for k, row in enumerate((*tangent_rows(n0, n1, n2), n0, n1, n2)):
             out[k, side] = row
     return out
 

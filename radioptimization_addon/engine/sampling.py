@@ -56,15 +56,19 @@ def points_on_triangles(tri: np.ndarray, uv: np.ndarray) -> np.ndarray:
     )
 
 
+def tangent_rows(n0: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The coordinates (x, y, z of the first tangent, then of the second) of two tangents completing each
+    unit normal (n0, n1, n2) to a right-handed frame (Duff et al. 2017), one array each."""
+    sign = np.where(n2 >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + n2)
+    b = n0 * n1 * a
+    return 1.0 + sign * n0**2 * a, sign * b, -sign * n0, b, sign + n1**2 * a, -n1
+
+
 def orthonormal_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two tangents (T, 3) completing each unit normal to a right-handed frame (Duff et al. 2017)."""
-    n = normals
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t1 = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=-1)
-    t2 = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=-1)
-    return t1, t2
+    """Two tangents (T, 3) completing each unit normal to a right-handed frame (tangent_rows)."""
+    rows = tangent_rows(normals[:, 0], normals[:, 1], normals[:, 2])
+    return np.stack(rows[:3], axis=-1), np.stack(rows[3:], axis=-1)
 
 
 def cosine_directions(normals: np.ndarray, uv: np.ndarray, frames: tuple | None = None) -> np.ndarray:
