@@ -149,7 +149,9 @@ class SolutionSpan:
         self.y = np.zeros((3, self.size, n))
         self.my = np.zeros((3, self.size, n))
         self.count = np.zeros(3, dtype=int)  # pairs added per channel (the newest at (count − 1) % size)
-        self._ay = np.empty((3, self.size, n))  # y_j − ρ ∘ M y_j (allocating it per fit took half the fit)
+        # y_j − ρ ∘ M y_j (allocating it per fit took half the fit); zeros, not empty: a partial update reads
+        # the rows not made yet too (their entries unused), and garbage there overflowed in its products
+        self._ay = np.zeros((3, self.size, n))
         # The fit's state per channel, kept between fits: the ρ that _ay's rows were made with, which
         # rows are made (a pair added since is not), their Gram matrix ay ayᵀ and the fits since it was
         # last made whole. Between an optimizer's evaluations ρ changes only on the free reflectors'
