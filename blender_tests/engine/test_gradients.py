@@ -251,8 +251,20 @@ def test_target_goal_gradient(model, target, stat):
     ev = problem.evaluate(x)
     g = problem.gradient(ev, 0.0, np.array([1.0]))
     # a step of 1e-4 of the range: the soft minimum of a few dozen points curves faster than the
-    # default step's fourth-order truncation allows (measured: 3.7e-4 relative at 1e-3, 4e-8 at 1e-4)
-    assert_gradient(g, central_differences(problem, x, lambda e: e.goal_smooth[0], rel_step=1e-4))
+    # default step's fourth-order truncation allows (measured: 3.7e-4 relative at 1e-3, 4e-8 at 1e-4). The
+    # soft maximum (β = 500) over a face set whose two brightest values are close curves faster still: on
+    # another sample stream (seed 1, facing) 0.27 relative at 1e-4, 1.6e-4 at 1e-5, 5.9e-6 at 1e-6, while
+    # at 1e-6 a work plane's differences are round-off (2.8e-4). So a max must agree at 1e-4 or at 1e-6.
+    steps = (1e-4, 1e-6) if stat == "max" else (1e-4,)
+    errors = []
+    for step in steps:
+        try:
+            assert_gradient(g, central_differences(problem, x, lambda e: e.goal_smooth[0], rel_step=step))
+            break
+        except AssertionError as exc:
+            errors.append(exc)
+    else:
+        raise errors[0]
 
 
 @pytest.mark.parametrize("stat", ["min", "uniformity"])
