@@ -218,6 +218,12 @@ class Recycled:
         return self.gram_pinv @ (self.ay @ v)
 
 
+def pool_map(pool: ThreadPoolExecutor | None, f, items: list) -> list:
+    """[f(item) for item in items], in ``pool`` when there is one and more than one item (numpy releases
+    the GIL on large arrays). Each f must give the same result on any thread."""
+    return list(pool.map(f, items)) if pool is not None and len(items) > 1 else [f(i) for i in items]
+
+
 def _chunks(n: int) -> list[tuple[int, int]]:
     """lockstep_gmres's row chunks for n rows (a function of n alone)."""
     count = max(1, min(GMRES_CHUNKS, n // GMRES_CHUNK_ROWS))
@@ -295,11 +301,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
     chunks = _chunks(n)
 
     def each(f) -> list:
-        return each_column(f, chunks)
-
-    def each_column(f, items: list) -> list:
-        """f over items (row chunks, or columns: each column's work is the same on any thread)."""
-        return list(pool.map(f, items)) if pool is not None and len(items) > 1 else [f(i) for i in items]
+        return pool_map(pool, f, chunks)
 
     def total(parts: list) -> np.ndarray:
         out = parts[0]
@@ -315,6 +317,10 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             np.copyto(x[a:b], V[:, j, a:b].T)
         each(run)
 
+    def projections(j: int, a: int, b: int) -> np.ndarray:
+        """Rows a:b's share of h = V_{≤j} w."""
+        return np.matmul(V[:, : j + 1, a:b], w[:, a:b, None])[:, :, 0]
+
     def step_parts(product: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
         """M v_j kept, w = A v_j = v_j − r ∘ M v_j; returns ‖w‖² and the projections h = V_{≤j} w."""
         def run(ab):
@@ -323,13 +329,13 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             np.copyto(mv, product[a:b].T)
             np.multiply(rt[:, a:b], mv, out=wc)
             np.subtract(V[:, j, a:b], wc, out=wc)
-            return np.einsum("kn,kn->k", wc, wc), np.matmul(V[:, : j + 1, a:b], wc[:, :, None])[:, :, 0]
+            return np.einsum("kn,kn->k", wc, wc), projections(j, a, b)
         parts = each(run)
         return total([p[0] for p in parts]), total([p[1] for p in parts])
 
     def project(j: int) -> np.ndarray:
         """h = V_{≤j} w (a second Gram–Schmidt pass)."""
-        return total(each(lambda ab: np.matmul(V[:, : j + 1, ab[0]:ab[1]], w[:, ab[0]:ab[1], None])[:, :, 0]))
+        return total(each(lambda ab: projections(j, *ab)))
 
     def orthogonalize(h: np.ndarray, j: int) -> np.ndarray:
         """w −= hᵀ V_{≤j}; returns ‖w‖²."""
@@ -365,7 +371,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
             return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol)), beta
-        each_column(partial(recycle, beta=beta), [c for c in range(k) if recycled[c] is not None and active[c]])
+        pool_map(pool, partial(recycle, beta=beta), [c for c in range(k) if recycled[c] is not None and active[c]])
         active = (beta > atol) & (steps < max_steps)
         if not active.any():
             return y.T, p.T, int(steps.sum()), bool(np.all(beta <= atol)), beta
@@ -410,7 +416,7 @@ def lockstep_gmres(M, r: np.ndarray, b: np.ndarray, x0: np.ndarray | None, atol:
             if not active.any():
                 break
             scale_into_basis(w, j + 1, active / np.where(active, after, 1.0))
-        each_column(partial(correct, m=used, H=H, g=g), [c for c in range(k) if used[c]])
+        pool_map(pool, partial(correct, m=used, H=H, g=g), [c for c in range(k) if used[c]])
 
 
 @dataclass
@@ -448,11 +454,8 @@ class Transport:
         return self.F.transpose_rows(g, rows)
 
     def map(self, f, items: list) -> list:
-        """[f(item) for item in items], in the products' thread pool when it has one (numpy releases the
-        GIL on large arrays: e.g. the spots of an optimizer's evaluation, variables.py). Each f must
-        give the same result on any thread."""
-        pool = self.F.pool
-        return list(pool.map(f, items)) if pool is not None and len(items) > 1 else [f(i) for i in items]
+        """pool_map in the products' thread pool (e.g. the spots of an optimizer's evaluation, variables.py)."""
+        return pool_map(self.F.pool, f, items)
 
     def gather(self, x: np.ndarray) -> np.ndarray:
         """F @ x for (n, 3) x: irradiance gathered from radiosities x."""
