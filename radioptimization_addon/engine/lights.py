@@ -121,13 +121,12 @@ def _sample_points(elements: Elements, samples: int, rng, corners: np.ndarray | 
     """Stratified points on every element (N, S, 3) and the normal of the piece each lies on, placed in
     chunks of elements. ``corners``: meshing.piece_corner_rows(elements), when the caller has them."""
     n = elements.count
-    uv = stratified_unit_square(rng, n, samples)
+    placed = ElementSamples(elements, stratified_unit_square(rng, n, samples),
+                            piece_corner_rows(elements) if corners is None else corners)
     points, normals = np.empty((n, samples, 3)), np.empty((n, samples, 3))
-    corners = piece_corner_rows(elements) if corners is None else corners
     for a in range(0, n, SAMPLE_ELEMENTS_PER_CHUNK):
         b = min(a + SAMPLE_ELEMENTS_PER_CHUNK, n)
-        points[a:b], piece = sample_elements(elements, np.arange(a, b), uv[a:b], corners=corners)
-        np.take(elements.piece_normal, piece, axis=0, out=normals[a:b], mode="clip")  # 'raise' buffers out=
+        placed.place(a, b, out=(points[a:b], normals[a:b]))
     return points, normals
 
 
@@ -146,10 +145,16 @@ class ElementSamples:
     def shape(self) -> tuple[int, int, int]:
         return (*self.uv.shape[:2], 3)
 
-    def place(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """Points (b − a, S, 3) on elements a..b − 1 and the normals of their pieces."""
+    def place(self, a: int, b: int, out: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Points (b − a, S, 3) on elements a..b − 1 and the normals of their pieces; ``out``: the two
+        arrays to write them into."""
         points, piece = sample_elements(self.elements, np.arange(a, b), self.uv[a:b], corners=self.corners)
-        return points, self.elements.piece_normal.take(piece, axis=0)
+        if out is None:
+            return points, self.elements.piece_normal.take(piece, axis=0)
+        out[0][...] = points
+        np.take(self.elements.piece_normal, piece, axis=0, out=out[1], mode="clip")  # 'raise' buffers out=
+        return out
 
 
 def _shadow_rays(caster: RayCaster, points, normals, targets, eps: float, threads: int | None = None,
