@@ -256,8 +256,8 @@ class RadiosityModel:
         self.primary_is_back = use_back
         self._interp = None
         self._adjacency = None
-        self._visible = None  # each active side's element (or 0), and the sides no element shows (visible_sides)
-        self._visible_side = None
+        self._side_owner = None  # each active side's element (or 0), and the sides no element shows (visible_sides)
+        self._unowned_sides = None
         self._hidden = None  # elements without one, and each element's side or 0 (element_values)
         self._element_side = None
 
@@ -444,17 +444,17 @@ class RadiosityModel:
     def visible_sides(self, per_element: np.ndarray) -> np.ndarray:
         """The active sides' (na, 3) values that are each element's value on its visible side and zero on
         the other sides: the transpose of element_values (e.g. a cotangent on the elements)."""
-        if self._visible is None:  # each active side's element if it is that element's visible side
+        if self._side_owner is None:  # each active side's element if it is that element's visible side
             visible = np.flatnonzero(self.primary >= 0)
             owner = np.full(self.n_active, -1, dtype=np.int64)
             owner[self.primary[visible]] = visible
-            self._visible_side = np.flatnonzero(owner < 0)  # the sides that are no element's visible side
-            self._visible = np.maximum(owner, 0)
+            self._unowned_sides = np.flatnonzero(owner < 0)  # the sides that are no element's visible side
+            self._side_owner = np.maximum(owner, 0)
         per_element = np.asarray(per_element, dtype=np.float64)
         if not len(per_element):
             return np.zeros((self.n_active,) + per_element.shape[1:])
-        out = np.take(per_element, self._visible, axis=0)  # one gather, as element_values
-        out[self._visible_side] = 0.0
+        out = np.take(per_element, self._side_owner, axis=0)  # one gather, as element_values
+        out[self._unowned_sides] = 0.0
         return out
 
     @property
