@@ -7,7 +7,10 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, optimize
-from radioptimization_addon.engine.optimize.multistart import hop_plan, start_plan
+from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, hop_plan, mirror_hops
+from radioptimization_addon.engine.optimize.multistart import _run_start, start_plan
+from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
+from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
@@ -390,20 +393,99 @@ def test_the_default_hops_from_the_worse_basin_to_the_better_one():
     assert pooled.start_objectives == found.start_objectives and pooled.kept_start == found.kept_start
 
 
-def test_the_hops_turn_spots_switch_powers_and_send_reflectances_to_the_far_end():
+def test_the_hops_turn_spots_switch_powers_send_reflectances_to_the_far_end_and_step_exponents():
     names = [("Spot", "power"), ("Spot", "direction.u"), ("Spot", "direction.v"), ("Lamp", "power"),
-             ("Wall", "reflectance"), ("Desk", "reflectance")]
-    z = np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3])
+             ("Wall", "reflectance"), ("Desk", "reflectance"), ("Spot", "exponent")]
+    z = np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 0.5])
     hops = hop_plan(z, names)
-    assert len(hops) == 4 + 2 + 2
+    assert len(hops) == 4 + 2 + 2 + 2
     turned = np.array([h[1:3] - z[1:3] for h in hops[:4]])
     np.testing.assert_allclose(np.sort(np.abs(turned).sum(axis=1)), 0.1)  # ±0.2 in u or v: ±0.1 in z
     np.testing.assert_array_equal(hops[4][[0, 3]], [0.0, 0.0])  # the lit spot off
     np.testing.assert_array_equal(hops[5][[0, 3]], [0.4, 0.4])  # the dark lamp on at the brightest's level
-    np.testing.assert_array_equal(hops[6][4:], [0.0, 0.3])  # the light wall dark
-    np.testing.assert_array_equal(hops[7][4:], [0.7, 1.0])  # the dark desk light
+    np.testing.assert_array_equal(hops[6][4:6], [0.0, 0.3])  # the light wall dark
+    np.testing.assert_array_equal(hops[7][4:6], [0.7, 1.0])  # the dark desk light
+    np.testing.assert_allclose([hops[8][6], hops[9][6]], [0.5 + EXPONENT_STEP, 0.5 - EXPONENT_STEP])  # narrower, wider
     for h in hops:  # one kind of change per hop, the rest held
         assert np.count_nonzero(h != z) <= 2
+    # an exponent at a bound steps one way only
+    assert len(hop_plan(np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 1.0]), names)) == 9
+
+
+def two_spots(offset=(0.0, 0.0)):
+    """Two cos^n spots at mirror positions about the plane x = 1.5 of a 3 m room, free in power,
+    direction and exponent."""
+    spots = [SpotLight("West", (0.5, 1.5, 2.3), (0.5, 0.0, -1.0), flux=5.0, exponent=8.0),
+             SpotLight("East", (2.5, 1.5 + offset[0], 2.3 + offset[1]), (-0.5, 0.0, -1.0), flux=5.0, exponent=8.0)]
+    model = RadiosityModel(office([], spots), Settings(max_element_size=0.5, rays_per_side=32))
+    free = [{"object": name, "variable": var, **({"min": 1, "max": 60} if var == "exponent" else {})}
+            for name in ("West", "East") for var in ("power", "direction", "exponent")]
+    return problem_of(model, free, [{"term": "clear", "sense": "max"}])
+
+
+def test_a_spot_aims_where_its_direction_map_points():
+    """VariableSet.aim inverts the (u, v) → axis map inside the range, and refuses axes beyond it."""
+    v = two_spots().variables
+    rng = np.random.default_rng(1)
+    for k, spot in v.spots.items():
+        for u, w in rng.uniform(-0.95, 0.95, size=(20, 2)):
+            x = v.initial.copy()
+            x[spot.direction_index:spot.direction_index + 2] = u, w
+            axis = v._direction(spot, x)[0]
+            np.testing.assert_allclose(v.aim(k, axis), (u, w), atol=1e-9)
+        assert v.aim(k, -spot.start_direction) is None  # behind the spot
+        beyond = spot.start_direction + 10.0 * spot.t1  # 84° from the start, the range is 80°
+        assert v.aim(k, beyond / np.linalg.norm(beyond)) is None
+
+
+def test_two_spots_exchange_their_beams_mirrored_through_the_plane_between_them():
+    problem = two_spots()
+    v = problem.variables
+    rng = np.random.default_rng(2)
+    z = rng.uniform(0.3, 0.7, v.size)
+    (hop,) = mirror_hops(problem, z)
+    x, xh = v.from_unit(z), v.from_unit(hop)
+    west, east = (v.spots[k] for k in sorted(v.spots))
+    flip = np.array([-1.0, 1.0, 1.0])  # the plane x = 1.5 between them
+    np.testing.assert_allclose(v._direction(west, xh)[0], flip * v._direction(east, x)[0], atol=1e-9)
+    np.testing.assert_allclose(v._direction(east, xh)[0], flip * v._direction(west, x)[0], atol=1e-9)
+    powers = [i for i, _ in v.power_variables]
+    np.testing.assert_array_equal(hop[powers], z[powers][::-1])  # powers and exponents trade places
+    np.testing.assert_array_equal(hop[[west.exponent_index, east.exponent_index]],
+                                  z[[east.exponent_index, west.exponent_index]])
+    # spots that are not mirror images: the plane is still the one that maps one's position onto the other's
+    problem = two_spots(offset=(0.6, -0.4))
+    v = problem.variables
+    z = np.full(v.size, 0.5)
+    (hop,) = mirror_hops(problem, z)
+    n = np.array([2.0, 0.6, -0.4]) / np.linalg.norm([2.0, 0.6, -0.4])
+    mirror = np.eye(3) - 2.0 * np.outer(n, n)
+    west, east = (v.spots[k] for k in sorted(v.spots))
+    x, xh = v.from_unit(z), v.from_unit(hop)
+    np.testing.assert_allclose(v._direction(west, xh)[0], mirror @ v._direction(east, x)[0], atol=1e-9)
+    # an exchange that would aim a spot out of its range is no hop
+    z[[west.direction_index, west.direction_index + 1]] = (1.0, 0.5)  # West 80° off its start, towards +x
+    assert mirror_hops(problem, z) == []
+
+
+def test_a_polish_starts_its_penalty_high_and_keeps_a_met_goal():
+    """A polish is lbfgsb whose augmented Lagrangian starts at POLISH_PENALTY_START (from a design that
+    meets its goals); from a feasible design of the two-lamp office at 2.5× the least power it reaches the least
+    power (the exact optimum: the desk lamp alone at 300 lx)."""
+    lamps = [PointLight("Lamp", (1.5, 1.5, 2.3), 100.0), PointLight("Corner", (0.3, 2.7, 2.3), 100.0)]
+    model = RadiosityModel(office(lamps), SETTINGS)
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(model, free, LEAST_POWER, [DESK_GOAL])
+    run = Run(problem, "polish", 10, None, 1000.0, 0.0)
+    assert run.method == "lbfgsb" and run.penalty_start == POLISH_PENALTY_START
+    assert Run(problem, "lbfgsb", 10, None, 1000.0, 0.0).penalty_start < POLISH_PENALTY_START
+    lux = illuminance_lx(model.element_values(model.solve(np.array([1.0, 0.0])).irradiance))
+    optimum = 300.0 / float(lux[model.elements.object_mask(["Desk"])].min())  # W of the desk lamp alone
+    z0 = problem.variables.to_unit(np.array([2.0 * optimum, 0.5 * optimum]))
+    assert problem.evaluate(problem.variables.from_unit(z0)).goals_met
+    o = _run_start(problem, 0, "polish", z0, 150, True, 1000.0)
+    assert o.method == "polish" and o.rank[0] == 0
+    assert o.x[0] == pytest.approx(optimum, rel=5e-3) and o.x[1] <= 1e-3 * optimum
 
 
 def test_a_power_subproblem_is_the_problem_at_a_held_shape():

@@ -379,6 +379,24 @@ class VariableSet:
         proj = (np.eye(3) - np.outer(direction, direction)) / norm
         return direction, proj @ d_vt_du, proj @ d_vt_dv
 
+    def aim(self, k: int, direction: np.ndarray) -> tuple[float, float] | None:
+        """The (u, v) of spot ``k``'s free axis that points along ``direction`` (the inverse of
+        ``_direction``'s map), or None if that is θ_max or more away from the starting axis."""
+        spot = self.spots[k]
+        d = np.asarray(direction, dtype=np.float64)
+        along = float(d @ spot.start_direction)
+        if along <= 0.0:
+            return None
+        vt = d / along - spot.start_direction
+        p, q = float(vt @ spot.t1) / spot.tan_max, float(vt @ spot.t2) / spot.tan_max
+        if p * p + q * q >= 1.0:
+            return None
+        # the inverse of the square-to-disc map (p, q) = (u·√(1 − v²/2), v·√(1 − u²/2))
+        r2, s = p * p - q * q, 2.0 * np.sqrt(2.0)
+        u = 0.5 * (np.sqrt(max(2.0 + r2 + s * p, 0.0)) - np.sqrt(max(2.0 + r2 - s * p, 0.0)))
+        v = 0.5 * (np.sqrt(max(2.0 - r2 + s * q, 0.0)) - np.sqrt(max(2.0 - r2 - s * q, 0.0)))
+        return float(np.clip(u, -1.0, 1.0)), float(np.clip(v, -1.0, 1.0))
+
     def _exponent(self, spot: _FreeSpot, x: np.ndarray) -> float:
         return spot.start_exponent if spot.exponent_index is None else float(x[spot.exponent_index])
 

@@ -16,23 +16,26 @@ evaluation, cold warm-starts; the hops' column cache keeps only solves that star
 in any process), so a start's result does not depend on which process ran it:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
-   stiff penalty) from the scene's values, further starts alternating from the random points. Each
-   start ends at the best point it saw (ranked as below) when that beats where its method stopped:
-   lbfgsb's first rounds, whose multipliers are still off, can cross a better design than the one
-   they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end, 0.231 crossed).
-2. hops from the best design so far (``hop_plan``): each free spot direction turned by ±0.2 in u or v
-   (one spot at a time; a 49° turn for the default 80° range), and each free power switched off if on,
-   on at the level of the brightest if off, and each free reflectance sent to the far end of its range
-   (measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
-   from +0.073 to −0.199, a step no gradient of the starts took). At every hop the powers are solved
-   again with the other variables held (``BoundProblem.power_subproblem``: influence factors, no
-   radiosity solve per evaluation; lbfgsb with the goals; each source's solve kept in the problem's
-   column cache, so a hop that turns one spot solves that spot's influence alone). A hop that beats
-   the best starts the next round
-   (at most ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot
-   is aimed at, which lamps stay on, which wall is light or dark.
-3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished
-   by lbfgsb (at most ``POLISH_ITERATIONS`` iterations).
+   stiff penalty) from the scene's values, further starts alternating from the random points, each at
+   most ``FIRST_ITERATIONS`` iterations when stages 2 and 3 follow (they find a region; the polish
+   refines it). Each start ends at the best point it saw (ranked as below) when that beats where its
+   method stopped: lbfgsb's first rounds, whose multipliers are still off, can cross a better design
+   than the one they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end,
+   0.231 crossed).
+2. hops from the best ``HOP_BASES`` distinct designs so far (hops.py: ``hop_plan``'s turns of each
+   spot, switches of each power, far ends of each reflectance, steps of each exponent; ``mirror_hops``'
+   exchanges between two spots). At every hop the powers are solved again with the other variables held
+   (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; lbfgsb with
+   the goals; each source's solve kept in the problem's column cache, so a hop that turns one spot
+   solves that spot's influence alone). A hop that beats its design starts the next round (at most
+   ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot is
+   aimed at, which lamps stay on, which wall is light or dark, a wide or a narrow beam.
+3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 2's designs polished (at
+   most ``POLISH_ITERATIONS`` iterations of lbfgsb with its penalty started at
+   ``penalty.POLISH_PENALTY_START``: from a design that meets its goals, the default start walked out of
+   them and did not come back), and polished again, at most ``REPOLISH_ROUNDS`` times, while the best
+   gains more than ``REPOLISH_GAIN`` (a restart's first weight lets the design slide along goals that
+   the last rounds' stiff weights had pinned; *clear*, seed 2: −0.86, −1.27, −1.32).
 
 The best is kept by one deterministic rule: first the starts whose goals are all satisfied, lowest
 objective; else the least violation; ties to the lower start index. The result names the winning start
@@ -41,15 +44,16 @@ planes or no free power skip stages 2 and 3 (a power subproblem's work-plane poi
 scene's spot shapes).
 
 Processes: with ``workers`` > 1 (default: all cores) and a plain Python interpreter (``sys.executable``
-named python*: the CLI or scripts with the ``bpy`` module), starts 1, 2, ... run in a ``spawn`` process
-pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the pickled problem:
-the model's arrays, rebuilding its Embree scene and thread pools), the calling process runs its own share
-(every W-th start of each stage) with the callback. Inside the Blender binary (the panel, ``blender -b``) no
-process is started: spawning would start Blender again, so the starts run one after another, with the
-same result. A ``callback(info)`` after every iteration of the calling process's starts gets an
-``IterationInfo``; returning True or "stop", or raising ``errors.Cancelled``, stops the run: the
-workers are terminated and the best of the finished starts and the point reached so far is returned.
-Everything is deterministic for a seed, whatever the number of workers.
+named python*: the CLI or scripts with the ``bpy`` module), the starts of each stage are offered to a
+``spawn`` process pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the
+pickled problem: the model's arrays, rebuilding its Embree scene and thread pools), which takes them from
+the front of the list, and the calling process runs, with the callback, the ones no worker has begun,
+from the back. Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
+would start Blender again, so the starts run one after another, with the same result. A
+``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``;
+returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
+and the best of the finished starts and the point reached so far is returned. Everything is
+deterministic for a seed, whatever the number of workers.
 """
 
 from __future__ import annotations
@@ -73,6 +77,7 @@ from ..raycast import default_threads
 from ..results import GoalResult, LightSetting, VariableResult
 from ..variables import LightingState
 from .evaluation import BoundProblem
+from .hops import hop_plan, mirror_hops
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
@@ -82,14 +87,16 @@ from .run import Run, Stop
 # 1.3–4.7% of the largest component, and a small component may change sign; 1e-6 did not make the seeds
 # agree better (README, Known limits). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
-# Method auto (module docstring): the turns of a spot's (u, v) in a hop, the level (normalized) above
-# which a power counts as on, the distance (max over normalized coordinates) below which two designs
-# count as one basin, the polish's iterations and the rounds of hops.
-AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
-SWITCH_OFF = 0.01
+# Method auto (module docstring): the distance (max over normalized coordinates) below which two designs
+# count as one basin, the polish's iterations, the rounds of hops, the designs they start from, the
+# first stage's iterations, and the polish's repeats and the least relative gain that repeats it.
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
+HOP_BASES = 1
+FIRST_ITERATIONS = 100
+REPOLISH_ROUNDS = 2
+REPOLISH_GAIN = 2e-3
 # Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
 COLUMN_CACHE_BYTES = 512 * 2**20
 
@@ -156,32 +163,6 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     plan = [("lbfgsb", z_initial), ("paper", z_initial)][:starts]
     plan += [("lbfgsb" if k % 2 == 0 else "paper", rng.random(len(z_initial))) for k in range(2, starts)]
     return plan
-
-
-def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
-    """Method auto's hops from a design (module docstring): every free spot direction turned by each of
-    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
-    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
-    every free reflectance sent to the far end of its range (the lower bound from the upper half, else
-    the upper bound)."""
-    power = np.array([label == "power" for _, label in names], dtype=bool)
-    out = []
-    for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
-        for du, dv in AIMS:
-            z = z_best.copy()
-            z[i] += 0.5 * du  # u ∈ [−1, 1] is z = (u + 1)/2
-            z[i + 1] += 0.5 * dv
-            out.append(np.clip(z, 0.0, 1.0))
-    level = float(np.max(z_best[power]))
-    for i in np.nonzero(power)[0]:
-        z = z_best.copy()
-        z[i] = 0.0 if z_best[i] > SWITCH_OFF else level
-        out.append(z)
-    for i in (i for i, (_, label) in enumerate(names) if label == "reflectance"):
-        z = z_best.copy()
-        z[i] = 0.0 if z_best[i] > 0.5 else 1.0
-        out.append(z)
-    return out
 
 
 def _distinct_best(outcomes: list[_Outcome], count: int, taken: list[np.ndarray] = ()) -> list[_Outcome]:
@@ -306,7 +287,8 @@ def _worker_start(args) -> _Outcome:
 
 class _Starts:
     """Runs lists of starts: with ``n_workers`` > 1 in a spawn process pool (made once, for every stage)
-    besides the calling process, which runs its share (every n-th start of a list) with the callback."""
+    besides the calling process, which runs (with the callback) the starts that no worker has begun,
+    from the end of the list."""
 
     def __init__(self, problem: BoundProblem, n_workers: int, penalty_weight: float, callback, t_start: float):
         self.problem, self.n_workers, self.penalty_weight = problem, n_workers, penalty_weight
@@ -340,16 +322,21 @@ class _Starts:
         """Run ``starts`` ((index, method, z0, max_iterations, keep_best) each), append their outcomes;
         True if the callback stopped the run (the workers are then stopped, the finished starts kept)."""
         starts = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
-        n = self.n_workers if self.pool is not None else 1
         pending = {}
-        for k, a in enumerate(starts):
-            if k % n:
+        if self.pool is not None:  # every start is offered to the workers, which take them from the front
+            for a in starts:
                 try:
                     pending[a[0]] = self.pool.submit(_worker_start, a)
                 except BrokenProcessPool:  # an earlier stage's worker died: the start runs here
                     pending[a[0]] = None
         cancelled = False
-        for a in starts[::n]:
+        # This process takes the starts no worker has begun, from the back (a start's result does not
+        # depend on the process that runs it: the loads balance without changing any result).
+        for a in reversed(starts) if pending else starts:
+            future = pending.get(a[0])
+            if pending and not (future is None or future.cancel()):
+                continue  # a worker has it
+            pending.pop(a[0], None)
             try:
                 outcomes.append(_run_start(self.problem, *a, callback=self.callback, t_start=self.t_start,
                                            iteration0=self.reported))
@@ -411,29 +398,53 @@ def optimize(
     outcomes: list[_Outcome] = []
     origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
     with _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts:
-        stage = [(i, m, z0, options.max_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
+        first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
+        stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes)
         if hops and not cancelled:
-            # Hops from the best design: each spot turned, each power switched, the powers solved again
-            # at that shape (power subproblems, no solve per evaluation); again from a hop that won, at
-            # most HOP_ROUNDS times; then the best distinct hops polished.
-            hopped = [min(outcomes, key=lambda o: (o.rank, o.index))]
+            # Hops from each of the first stage's distinct best designs: each spot turned, each power
+            # switched, the powers solved again at that shape (power subproblems, no solve per
+            # evaluation); again from a hop that beat its design, at most HOP_ROUNDS times; then the
+            # best distinct hops polished.
+            bases = _distinct_best(outcomes, HOP_BASES)
+            current = list(bases)
             for _ in range(HOP_ROUNDS):
-                best = hopped[-1]
-                stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
-                         for j, z in enumerate(hop_plan(best.z, v.names))]
-                origin.update({a[0]: best.index for a in stage})
+                stage, owner = [], {}
+                for b in current:
+                    for z in hop_plan(b.z, v.names) + mirror_hops(problem, b.z):
+                        owner[len(outcomes) + len(stage)] = b
+                        stage.append((len(outcomes) + len(stage), "scan", z, options.max_iterations, True))
+                origin.update({i: b.index for i, b in owner.items()})
                 cancelled = starts.run(stage, outcomes)
-                won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
-                if cancelled or not won.rank < best.rank:
+                if cancelled:
                     break
-                hopped.append(won)
+                won = {}  # each design's best hop that beats it
+                for o in sorted(outcomes[-len(stage):], key=lambda o: (o.rank, o.index)):
+                    b = owner[o.index]
+                    if o.rank < b.rank and b.index not in won:
+                        won[b.index] = o
+                current = [won[b.index] for b in current if b.index in won]
+                if not current:
+                    break
             if not cancelled:
-                picked = _distinct_best(outcomes[len(first):], options.multi_start, [hopped[0].z])
-                stage = [(len(outcomes) + j, "lbfgsb", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
+                picked = _distinct_best(outcomes[len(first):], options.multi_start, [b.z for b in bases])
+                stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
                 cancelled = starts.run(stage, outcomes)
+                # Polished again while that gains: each polish restarts the penalty at its first weight
+                for _ in range(REPOLISH_ROUNDS):
+                    if cancelled:
+                        break
+                    polished = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # as in any process
+                    stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
+                             for j, o in enumerate(polished)]
+                    origin.update({a[0]: o.index for a, o in zip(stage, polished, strict=True)})
+                    before = min(o.rank for o in polished)
+                    cancelled = starts.run(stage, outcomes)
+                    after = min(o.rank for o in outcomes[-len(stage):])
+                    if not (after[0] == 0 and before[0] == 0 and after[1] < before[1] - REPOLISH_GAIN * abs(before[1])):
+                        break
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)

@@ -34,6 +34,10 @@ PENALTY_START, PENALTY_GROWTH, PENALTY_MAX = 10.0, 10.0, 1e8
 PENALTY_ROUNDS = 30
 PENALTY_SHRINK = 0.1  # μ grows ×PENALTY_GROWTH unless a round shrinks the PHR measure at least 10×
 PENALTY_MULTIPLIER_START = 1.0
+# A polish (multistart.py) starts from a design that meets its goals, or nearly: at μ = 10 its first
+# rounds walked far outside them and did not come back within its iterations (measured on the
+# conference room's *clear*, seed 1: from −0.691 to +2.3 and back to the start, kept; at 1000: −0.924).
+POLISH_PENALTY_START = 1e3
 LINE_SEARCH_STEPS = 50  # L-BFGS-B maxls: the narrow step window in front of a steep penalty needs more
 STATIONARY_GRADIENT = 1e-4  # an "ABNORMAL" L-BFGS-B exit counts as converged below this projected gradient
 INNER_FTOL, INNER_GTOL = 1e-12, 1e-8  # final L-BFGS-B tolerances (relative f reduction, projected gradient)
@@ -81,7 +85,7 @@ def _lbfgsb_rounds(run, z0):
     n_goals = p.n_goals
     elementwise = [g.elementwise for g in p.goals]
     weights = [g.area_weight for g in p.goals]
-    mu = PENALTY_START
+    mu = run.penalty_start
     lam = [
         np.full(len(g.elements), PENALTY_MULTIPLIER_START) if e else PENALTY_MULTIPLIER_START
         for g, e in zip(p.goals, elementwise, strict=True)

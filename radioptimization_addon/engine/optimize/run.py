@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import Cancelled
 from . import constrained, penalty
 from .evaluation import BoundProblem, Evaluation
-from .penalty import PAPER_CLAMP
+from .penalty import PAPER_CLAMP, PENALTY_START, POLISH_PENALTY_START
 
 
 class Stop(Exception):
@@ -36,7 +36,11 @@ class Run:
     """Bookkeeping shared by the methods: normalized functions, iteration callback, best so far."""
 
     def __init__(self, problem: BoundProblem, method, max_iterations, callback, penalty_weight, t_start):
+        """``method``: one of problem.METHODS but auto, or "polish" (lbfgsb from a design that meets its
+        goals: its penalty starts at ``POLISH_PENALTY_START``)."""
         self.p = problem
+        self.penalty_start = POLISH_PENALTY_START if method == "polish" else PENALTY_START
+        method = "lbfgsb" if method == "polish" else method
         self.method = method
         self.max_iterations = max_iterations
         self.callback = callback

@@ -1,0 +1,96 @@
+"""Method auto's hops (multistart.py, stage 2): the discrete moves a gradient does not make, from a design.
+
+``hop_plan`` makes the local ones, in normalized coordinates alone: each free spot direction turned by
+±0.2 in u or v (one spot at a time; a 49° turn for the default 80° range), each free power switched off
+if on, on at the level of the brightest if off, each free reflectance sent to the far end of its range
+(measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
+from +0.073 to −0.199, a step no gradient of the starts took), and each free exponent ``EXPONENT_STEP``
+of its log range narrower and wider (×/÷ 1.85 for [1, 60]; *clear*, seed 1: the east spot from n = 13.9
+to 7.3 took the design from −0.955 to −1.233, where its gradient had stopped).
+
+``mirror_hops`` makes the move a lighting designer makes with a symmetric pair of fixtures: each spot
+and its nearest aimed spot exchange their beams, each mirrored through the plane that bisects the two,
+with their exponents and powers. In the conference room the two spots face each other across the room,
+and the designs with the west spot on the east wall and the east spot on the south wall and their
+mirror images came out as separate basins that no turn of one spot at a time crossed.
+
+At every hop the powers are then solved again (multistart.py, ``_scan_start``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# hop_plan: the turns of a spot's (u, v), the level (normalized) above which a power counts as on, and
+# an exponent's step (normalized, on its log scale)
+AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
+SWITCH_OFF = 0.01
+EXPONENT_STEP = 0.15
+
+
+def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
+    """The local hops from a design (module docstring): every free spot direction turned by each of
+    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
+    off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
+    every free reflectance sent to the far end of its range (the lower bound from the upper half, else
+    the upper bound), and every free exponent ``EXPONENT_STEP`` up and down (within [0, 1])."""
+    power = np.array([label == "power" for _, label in names], dtype=bool)
+    out = []
+    for i in (i for i, (_, label) in enumerate(names) if label == "direction.u"):
+        for du, dv in AIMS:
+            z = z_best.copy()
+            z[i] += 0.5 * du  # u ∈ [−1, 1] is z = (u + 1)/2
+            z[i + 1] += 0.5 * dv
+            out.append(np.clip(z, 0.0, 1.0))
+    level = float(np.max(z_best[power]))
+    for i in np.nonzero(power)[0]:
+        z = z_best.copy()
+        z[i] = 0.0 if z_best[i] > SWITCH_OFF else level
+        out.append(z)
+    for i in (i for i, (_, label) in enumerate(names) if label == "reflectance"):
+        z = z_best.copy()
+        z[i] = 0.0 if z_best[i] > 0.5 else 1.0
+        out.append(z)
+    for i in (i for i, (_, label) in enumerate(names) if label == "exponent" and EXPONENT_STEP > 0):
+        for step in (EXPONENT_STEP, -EXPONENT_STEP):
+            z = z_best.copy()
+            z[i] = np.clip(z[i] + step, 0.0, 1.0)
+            if z[i] != z_best[i]:
+                out.append(z)
+    return out
+
+
+def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Each free-aimed spot and its nearest free-aimed spot exchange their beams, each mirrored through
+    the plane that bisects the two (the plane that maps one spot's position onto the other's), with
+    their exponents and powers (module docstring); a pair whose mirrored axes leave a range is skipped."""
+    v = problem.variables
+    x = v.from_unit(z_best)
+    power_of = {k: i for i, k in v.power_variables}
+    aimed = [k for k, spot in v.spots.items() if spot.direction_index is not None]
+    sources = problem.model.sources
+    at = {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in aimed}
+    axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
+    pairs = []
+    for a in aimed:
+        others = [b for b in aimed if b != a and np.linalg.norm(at[b] - at[a]) > 0]
+        if others:
+            b = min(others, key=lambda b: (np.linalg.norm(at[b] - at[a]), b))
+            if (min(a, b), max(a, b)) not in pairs:
+                pairs.append((min(a, b), max(a, b)))
+    out = []
+    for a, b in pairs:
+        n = (at[b] - at[a]) / np.linalg.norm(at[b] - at[a])
+        uv_a = v.aim(a, axes[b] - 2.0 * (axes[b] @ n) * n)
+        uv_b = v.aim(b, axes[a] - 2.0 * (axes[a] @ n) * n)
+        if uv_a is None or uv_b is None:
+            continue
+        z = z_best.copy()
+        for k, uv in ((a, uv_a), (b, uv_b)):
+            i = v.spots[k].direction_index
+            z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
+        for i, j in ((v.spots[a].exponent_index, v.spots[b].exponent_index), (power_of.get(a), power_of.get(b))):
+            if i is not None and j is not None:
+                z[i], z[j] = z_best[j], z_best[i]
+        out.append(z)
+    return out
