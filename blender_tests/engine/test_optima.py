@@ -488,6 +488,16 @@ def test_a_polish_starts_its_penalty_high_and_keeps_a_met_goal():
     assert o.x[0] == pytest.approx(optimum, rel=5e-3) and o.x[1] <= 1e-3 * optimum
 
 
+def test_a_search_whose_hops_find_nothing_new_polishes_nothing(one_lamp):
+    """One lamp, least power: its only hop (switched off) comes back to the first stage's design, so no
+    hop is distinct and nothing is polished, nor polished again."""
+    design = parse_sections([{"object": "Lamp", "variable": "power"}], LEAST_POWER, [DESK_GOAL],
+                            optimizer={"workers": 1})
+    result = optimize(build_problem(one_lamp, design), options=design.optimizer)
+    assert result.start_methods == ["lbfgsb", "paper", "scan"] and result.feasible
+    assert result.variables[0].value == pytest.approx(300.0 / desk_min_lux_per_watt(one_lamp), rel=5e-3)
+
+
 def test_a_power_subproblem_is_the_problem_at_a_held_shape():
     """Powers free, the spots' directions and exponents and a reflectance held at a design's values:
     the same values and power gradients as the whole problem there, from influence factors."""

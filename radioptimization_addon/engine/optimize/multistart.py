@@ -93,7 +93,7 @@ OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
-HOP_BASES = 1
+HOP_BASES = 1  # 2 (lbfgsb and paper designs), with the former polish: clear seed 0 better, seed 1 not, +25% time
 FIRST_ITERATIONS = 100
 REPOLISH_ROUNDS = 2
 REPOLISH_GAIN = 2e-3
@@ -434,7 +434,7 @@ def optimize(
                 cancelled = starts.run(stage, outcomes)
                 # Polished again while that gains: each polish restarts the penalty at its first weight
                 for _ in range(REPOLISH_ROUNDS):
-                    if cancelled:
+                    if cancelled or not stage:
                         break
                     polished = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # as in any process
                     stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
