@@ -463,6 +463,18 @@ def test_two_spots_exchange_their_beams_mirrored_through_the_plane_between_them(
     west, east = (v.spots[k] for k in sorted(v.spots))
     x, xh = v.from_unit(z), v.from_unit(hop)
     np.testing.assert_allclose(v._direction(west, xh)[0], mirror @ v._direction(east, x)[0], atol=1e-9)
+    # spots whose ranges differ trade their values (flux W, exponent), each clipped to its new range
+    free = [{"object": "West", "variable": "power", "max": 10.0}, {"object": "West", "variable": "direction"},
+            {"object": "West", "variable": "exponent", "min": 1, "max": 60},
+            {"object": "East", "variable": "power", "max": 40.0}, {"object": "East", "variable": "direction"},
+            {"object": "East", "variable": "exponent", "min": 10, "max": 200}]
+    other = problem_of(problem.model, free, [{"term": "clear", "sense": "max"}])
+    w = other.variables
+    x0 = w.from_unit(np.full(w.size, 0.5))
+    x0[[0, 4]] = 4.0, 20.0  # West 4 W, East 20 W (more than West's 10 W allows)
+    x0[[3, 7]] = 30.0, 50.0  # exponents: East's 50 within West's range, West's 30 within East's
+    (traded,) = mirror_hops(other, w.to_unit(x0))
+    np.testing.assert_allclose(w.from_unit(traded)[[0, 4, 3, 7]], [10.0, 4.0, 50.0, 30.0], rtol=1e-12)
     # an exchange that would aim a spot out of its range is no hop
     z[[west.direction_index, west.direction_index + 1]] = (1.0, 0.5)  # West 80° off its start, towards +x
     assert mirror_hops(problem, z) == []

@@ -90,7 +90,13 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
             i = v.spots[k].direction_index
             z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
         for i, j in ((v.spots[a].exponent_index, v.spots[b].exponent_index), (power_of.get(a), power_of.get(b))):
-            if i is not None and j is not None:
+            if i is None or j is None:
+                continue
+            if v.lower[i] == v.lower[j] and v.upper[i] == v.upper[j]:
                 z[i], z[j] = z_best[j], z_best[i]
+            else:  # other ranges: the values trade places, each clipped to its new range
+                xs = v.from_unit(z)
+                xs[i], xs[j] = x[j], x[i]
+                z[[i, j]] = np.clip(v.to_unit(xs)[[i, j]], 0.0, 1.0)
         out.append(z)
     return out
