@@ -22,15 +22,15 @@ in any process), so a start's result does not depend on which process ran it:
    method stopped: lbfgsb's first rounds, whose multipliers are still off, can cross a better design
    than the one they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end,
    0.231 crossed).
-2. hops from the best ``HOP_BASES`` distinct designs so far (hops.py: ``hop_plan``'s turns of each
+2. hops from the best design so far (hops.py: ``hop_plan``'s turns of each
    spot, switches of each power, far ends of each reflectance, steps of each exponent; ``mirror_hops``'
    exchanges between two spots). At every hop the powers are solved again with the other variables held
    (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; lbfgsb with
    the goals; each source's solve kept in the problem's column cache, so a hop that turns one spot
-   solves that spot's influence alone). A hop that beats its design starts the next round (at most
+   solves that spot's influence alone). A hop that beats the best starts the next round (at most
    ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot is
    aimed at, which lamps stay on, which wall is light or dark, a wide or a narrow beam.
-3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 2's designs polished (at
+3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished (at
    most ``POLISH_ITERATIONS`` iterations of lbfgsb with its penalty started at
    ``penalty.POLISH_PENALTY_START``: from a design that meets its goals, the default start walked out of
    them and did not come back), and polished again, at most ``REPOLISH_ROUNDS`` times, while the best
@@ -88,12 +88,11 @@ from .run import Run, Stop
 # agree better (README, Known limits). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # Method auto (module docstring): the distance (max over normalized coordinates) below which two designs
-# count as one basin, the polish's iterations, the rounds of hops, the designs they start from, the
-# first stage's iterations, and the polish's repeats and the least relative gain that repeats it.
+# count as one basin, the polish's iterations, the rounds of hops, the first stage's iterations, and the
+# polish's repeats and the least relative gain that repeats it.
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
-HOP_BASES = 1  # 2 (lbfgsb and paper designs), with the former polish: clear seed 0 better, seed 1 not, +25% time
 FIRST_ITERATIONS = 100
 REPOLISH_ROUNDS = 2
 REPOLISH_GAIN = 2e-3
@@ -402,49 +401,35 @@ def optimize(
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes)
         if hops and not cancelled:
-            # Hops from each of the first stage's distinct best designs: each spot turned, each power
-            # switched, the powers solved again at that shape (power subproblems, no solve per
-            # evaluation); again from a hop that beat its design, at most HOP_ROUNDS times; then the
-            # best distinct hops polished.
-            bases = _distinct_best(outcomes, HOP_BASES)
-            current = list(bases)
+            # Hops from the best design: each spot turned, each power switched, ..., the powers solved
+            # again at that shape (power subproblems, no solve per evaluation); again from a hop that won,
+            # at most HOP_ROUNDS times; then the best distinct hops polished, and polished again while
+            # that gains.
+            hopped = [min(outcomes, key=lambda o: (o.rank, o.index))]
             for _ in range(HOP_ROUNDS):
-                stage, owner = [], {}
-                for b in current:
-                    for z in hop_plan(b.z, v.names) + mirror_hops(problem, b.z):
-                        owner[len(outcomes) + len(stage)] = b
-                        stage.append((len(outcomes) + len(stage), "scan", z, options.max_iterations, True))
-                origin.update({i: b.index for i, b in owner.items()})
+                best = hopped[-1]
+                stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
+                         for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z))]
+                origin.update({a[0]: best.index for a in stage})
                 cancelled = starts.run(stage, outcomes)
-                if cancelled:
+                won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
+                if cancelled or not won.rank < best.rank:
                     break
-                won = {}  # each design's best hop that beats it
-                for o in sorted(outcomes[-len(stage):], key=lambda o: (o.rank, o.index)):
-                    b = owner[o.index]
-                    if o.rank < b.rank and b.index not in won:
-                        won[b.index] = o
-                current = [won[b.index] for b in current if b.index in won]
-                if not current:
+                hopped.append(won)
+            picked = [] if cancelled else _distinct_best(outcomes[len(first):], options.multi_start, [hopped[0].z])
+            for round_index in range(1 + REPOLISH_ROUNDS):
+                if cancelled or not picked:
                     break
-            if not cancelled:
-                picked = _distinct_best(outcomes[len(first):], options.multi_start, [b.z for b in bases])
                 stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
                 cancelled = starts.run(stage, outcomes)
-                # Polished again while that gains: each polish restarts the penalty at its first weight
-                for _ in range(REPOLISH_ROUNDS):
-                    if cancelled or not stage:
-                        break
-                    polished = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # as in any process
-                    stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
-                             for j, o in enumerate(polished)]
-                    origin.update({a[0]: o.index for a, o in zip(stage, polished, strict=True)})
-                    before = min(o.rank for o in polished)
-                    cancelled = starts.run(stage, outcomes)
-                    after = min(o.rank for o in outcomes[-len(stage):])
-                    if not (after[0] == 0 and before[0] == 0 and after[1] < before[1] - REPOLISH_GAIN * abs(before[1])):
-                        break
+                before = min(o.rank for o in picked)
+                picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
+                after = min(o.rank for o in picked)
+                if round_index and not (after[0] == 0 and before[0] == 0
+                                        and after[1] < before[1] - REPOLISH_GAIN * abs(before[1])):
+                    break
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
