@@ -8,7 +8,7 @@ from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, optimize
 from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, hop_plan, mirror_hops
-from radioptimization_addon.engine.optimize.multistart import _run_start, start_plan
+from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES, _run_start, start_plan
 from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
 from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
@@ -385,6 +385,13 @@ def test_the_default_hops_from_the_worse_basin_to_the_better_one():
     lux = illuminance_lx(model.element_values(found.solution.irradiance))
     assert lux[near_top].max() > 10 * lux[model.elements.object_mask(["Far"])].max()
     assert spot[1] < -0.2  # turned towards Near (−y)
+    # the first cycle of hops and polish gained, so the search hopped again from its best design: scans
+    # after the polishes, and at most SEARCH_CYCLES cycles
+    methods = found.start_methods
+    first_polish = methods.index("polish")
+    assert "scan" in methods[first_polish:]
+    cycles = sum(1 for a, b in zip(methods[:-1], methods[1:], strict=True) if a != "scan" and b == "scan")
+    assert 2 <= cycles <= SEARCH_CYCLES
     # the hops' shared solves (each process its own column cache) do not depend on the processes
     design = parse_sections(free, LEAST_POWER, [goal], optimizer={"workers": 2})
     pooled = optimize(build_problem(model, design), options=design.optimizer)
@@ -393,23 +400,30 @@ def test_the_default_hops_from_the_worse_basin_to_the_better_one():
     assert pooled.start_objectives == found.start_objectives and pooled.kept_start == found.kept_start
 
 
-def test_the_hops_turn_spots_switch_powers_send_reflectances_to_the_far_end_and_step_exponents():
+def test_the_hops_turn_and_aim_spots_at_their_range_edges_switch_powers_send_reflectances_far_and_step_exponents():
     names = [("Spot", "power"), ("Spot", "direction.u"), ("Spot", "direction.v"), ("Lamp", "power"),
              ("Wall", "reflectance"), ("Desk", "reflectance"), ("Spot", "exponent")]
     z = np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 0.5])
     hops = hop_plan(z, names)
-    assert len(hops) == 4 + 2 + 2 + 2
+    assert len(hops) == 4 + 4 + 2 + 2 + 2
     turned = np.array([h[1:3] - z[1:3] for h in hops[:4]])
     np.testing.assert_allclose(np.sort(np.abs(turned).sum(axis=1)), 0.1)  # ±0.2 in u or v: ±0.1 in z
-    np.testing.assert_array_equal(hops[4][[0, 3]], [0.0, 0.0])  # the lit spot off
-    np.testing.assert_array_equal(hops[5][[0, 3]], [0.4, 0.4])  # the dark lamp on at the brightest's level
-    np.testing.assert_array_equal(hops[6][4:6], [0.0, 0.3])  # the light wall dark
-    np.testing.assert_array_equal(hops[7][4:6], [0.7, 1.0])  # the dark desk light
-    np.testing.assert_allclose([hops[8][6], hops[9][6]], [0.5 + EXPONENT_STEP, 0.5 - EXPONENT_STEP])  # narrower, wider
+    # the four edges of the range: u = ∓1 with v held, then v = ∓1 with u held
+    np.testing.assert_array_equal([h[1:3] for h in hops[4:8]], [[0.0, 0.5], [1.0, 0.5], [0.5, 0.0], [0.5, 1.0]])
+    np.testing.assert_array_equal(hops[8][[0, 3]], [0.0, 0.0])  # the lit spot off
+    np.testing.assert_array_equal(hops[9][[0, 3]], [0.4, 0.4])  # the dark lamp on at the brightest's level
+    np.testing.assert_array_equal(hops[10][4:6], [0.0, 0.3])  # the light wall dark
+    np.testing.assert_array_equal(hops[11][4:6], [0.7, 1.0])  # the dark desk light
+    # narrower, wider
+    np.testing.assert_allclose([hops[12][6], hops[13][6]], [0.5 + EXPONENT_STEP, 0.5 - EXPONENT_STEP])
     for h in hops:  # one kind of change per hop, the rest held
         assert np.count_nonzero(h != z) <= 2
-    # an exponent at a bound steps one way only
-    assert len(hop_plan(np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 1.0]), names)) == 9
+    # an exponent at a bound steps one way only; an aim on an edge of its range is neither turned past it
+    # nor sent to it again
+    assert len(hop_plan(np.array([0.4, 0.5, 0.5, 0.0, 0.7, 0.3, 1.0]), names)) == 13
+    on_edge = np.array([0.4, 1.0, 0.5, 0.0, 0.7, 0.3, 0.5])
+    at_edge = hop_plan(on_edge, names)
+    assert len(at_edge) == 3 + 3 + 2 + 2 + 2 and not any(np.array_equal(h, on_edge) for h in at_edge)
 
 
 def two_spots(offset=(0.0, 0.0)):

@@ -47,7 +47,6 @@ lbfgsb, slsqp and trust-constr: ``elementwise``).
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp, softmax
 
 from .errors import InputError
 from .objectives import Cotangent, Measures
@@ -62,8 +61,13 @@ SOFT_EXTREMUM_SHARPNESS = 500.0
 def soft_extremum(values: np.ndarray, scale: float, kind: str) -> tuple[float, np.ndarray]:
     """Smooth min or max (see module docstring) and its gradient with respect to the values."""
     t = (SOFT_EXTREMUM_SHARPNESS / scale) * (values if kind == "max" else -values)
-    value = logsumexp(t) * scale / SOFT_EXTREMUM_SHARPNESS
-    return (value if kind == "max" else -value), softmax(t)
+    # log-sum-exp and its softmax weights from one exponential (scipy.special's logsumexp and softmax
+    # each make their own, with array-API checks: 0.39 ms a call, a fifth of a hop's time)
+    top = float(t.max())
+    e = np.exp(t - top)
+    total = float(e.sum())
+    value = (top + np.log(total)) * scale / SOFT_EXTREMUM_SHARPNESS
+    return (value if kind == "max" else -value), e / total
 
 
 def _ratio(largest: float, average: float) -> float:
@@ -102,6 +106,11 @@ class BoundGoal:
         self.area_weight = self.area / self.group_area
         self._scale = abs(self.goal.value) if self.goal.value != 0 else None
         self._value_scale = None  # uniformity goals' elementwise form: the target's average at the start
+        # the last measures and their values (an evaluation asks for them three times: stat, smooth, cotangent)
+        self._values_of: tuple[Measures, np.ndarray] | None = None
+
+    def __getstate__(self):
+        return {**self.__dict__, "_values_of": None}  # a worker process gets no stale measures
 
     @property
     def count(self) -> int:
@@ -117,6 +126,14 @@ class BoundGoal:
     # ---- per-element values ----
     def element_values(self, m: Measures) -> np.ndarray:
         """q: the target's values (per element, or per point of a work plane)."""
+        if self._values_of is not None and self._values_of[0] is m:
+            return self._values_of[1]
+        v = self._values(m)
+        v.setflags(write=False)
+        self._values_of = (m, v)
+        return v
+
+    def _values(self, m: Measures) -> np.ndarray:
         q = self.goal.quantity
         i = self.elements
         if self.plane is not None:

@@ -1,7 +1,10 @@
 """Method auto's hops (multistart.py, stage 2): the discrete moves a gradient does not make, from a design.
 
-``hop_plan`` makes the local ones, in normalized coordinates alone: each free spot direction turned by
-±0.2 in u or v (one spot at a time; a 49° turn for the default 80° range), each free power switched off
+``hop_plan`` makes them in normalized coordinates alone: each free spot direction turned by ±0.2 in u or
+v (one spot at a time; a 49° turn for the default 80° range) and sent to each of the four edges of its
+range (u or v at −1 or +1, the other held: the far aims that a turn does not reach; measured on the
+conference room's *private*, seed 1: the east spot from the floor to the west end wall above the table,
+80° from its start, took the design from −2.36 to −3.35), each free power switched off
 if on, on at the level of the brightest if off, each free reflectance sent to the far end of its range
 (measured on the conference room's *clear*, seed 2: the north wall from 0.85 to 0.20 took the design
 from +0.073 to −0.199, a step no gradient of the starts took), and each free exponent ``EXPONENT_STEP``
@@ -29,8 +32,9 @@ EXPONENT_STEP = 0.15
 
 
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
-    """The local hops from a design (module docstring): every free spot direction turned by each of
-    ``AIMS`` ((u, v) of variables.py's direction map, one spot at a time), every free power switched
+    """The hops from a design (module docstring): every free spot direction turned by each of ``AIMS``
+    ((u, v) of variables.py's direction map, one spot at a time) and sent to each edge of its range
+    (u or v at ±1, the other held), every free power switched
     off if it is on (above ``SWITCH_OFF`` of its range), else on at the level of the brightest, and
     every free reflectance sent to the far end of its range (the lower bound from the upper half, else
     the upper bound), and every free exponent ``EXPONENT_STEP`` up and down (within [0, 1])."""
@@ -41,7 +45,15 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
             z = z_best.copy()
             z[i] += 0.5 * du  # u ∈ [−1, 1] is z = (u + 1)/2
             z[i + 1] += 0.5 * dv
-            out.append(np.clip(z, 0.0, 1.0))
+            z = np.clip(z, 0.0, 1.0)
+            if np.any(z != z_best):  # a turn past the range's edge from the edge is no hop
+                out.append(z)
+        for j in (i, i + 1):  # the edges of the range: u, then v, at −1 and +1 (z = 0, 1)
+            for end in (0.0, 1.0):
+                if z_best[j] != end:
+                    z = z_best.copy()
+                    z[j] = end
+                    out.append(z)
     level = float(np.max(z_best[power]))
     for i in np.nonzero(power)[0]:
         z = z_best.copy()

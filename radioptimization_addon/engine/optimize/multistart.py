@@ -22,20 +22,27 @@ in any process), so a start's result does not depend on which process ran it:
    method stopped: lbfgsb's first rounds, whose multipliers are still off, can cross a better design
    than the one they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end,
    0.231 crossed).
-2. hops from the best design so far (hops.py: ``hop_plan``'s turns of each
-   spot, switches of each power, far ends of each reflectance, steps of each exponent; ``mirror_hops``'
-   exchanges between two spots). At every hop the powers are solved again with the other variables held
-   (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; lbfgsb with
-   the goals; each source's solve kept in the problem's column cache, so a hop that turns one spot
-   solves that spot's influence alone). A hop that beats the best starts the next round (at most
-   ``HOP_ROUNDS``). These are the discrete choices a gradient does not cross: which wall a spot is
-   aimed at, which lamps stay on, which wall is light or dark, a wide or a narrow beam.
-3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from stage 1's best design polished (at
-   most ``POLISH_ITERATIONS`` iterations of lbfgsb with its penalty started at
+2. hops from the best design so far (hops.py: ``hop_plan``'s turns of each spot and aims at the edges
+   of its range, switches of each power, far ends of each reflectance, steps of each exponent;
+   ``mirror_hops``' exchanges between two spots). At every hop the powers are solved again with the
+   other variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
+   evaluation; lbfgsb with the goals; each source's solve kept in the problem's column cache, so a hop
+   that turns one spot solves that spot's influence alone). A hop that beats the best by more than
+   ``HOP_GAIN`` starts the next round (at most ``HOP_ROUNDS``; on the conference room's *private*,
+   seed 0, the second and third rounds had gained 0.005% and 0.07%). These are the discrete choices a
+   gradient does not cross: which wall a spot is aimed at, which lamps stay on, which wall is light or
+   dark, a wide or a narrow beam.
+3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from the design they hopped from
+   polished (at most ``POLISH_ITERATIONS`` iterations of lbfgsb with its penalty started at
    ``penalty.POLISH_PENALTY_START``: from a design that meets its goals, the default start walked out of
    them and did not come back), and polished again, at most ``REPOLISH_ROUNDS`` times, while the best
    gains more than ``REPOLISH_GAIN`` (a restart's first weight lets the design slide along goals that
    the last rounds' stiff weights had pinned; *clear*, seed 2: −0.86, −1.27, −1.32).
+
+Stages 2 and 3 run again from the best design while the best gains more than ``REPOLISH_GAIN``, at
+most ``SEARCH_CYCLES`` times in all: a polished design has hops of its own that win (measured on the
+conference room's *private*, seeds 0, 2, 3: −3.31 → −4.06, −3.95 → −4.56, −3.46 → −4.14; *clear*'s
+spread over seeds 0–4 went from 4.6% to 1.6%).
 
 The best is kept by one deterministic rule: first the starts whose goals are all satisfied, lowest
 objective; else the least violation; ties to the lower start index. The result names the winning start
@@ -88,14 +95,17 @@ from .run import Run, Stop
 # agree better (README, Known limits). BoundProblem.gradient outside an optimizer solves at the model's.
 OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # Method auto (module docstring): the distance (max over normalized coordinates) below which two designs
-# count as one basin, the polish's iterations, the rounds of hops, the first stage's iterations, and the
-# polish's repeats and the least relative gain that repeats it.
+# count as one basin, the polish's iterations, the rounds of hops and the least relative gain that starts
+# another, the first stage's iterations, the polish's repeats and the least relative gain that repeats
+# it (or the whole of stages 2 and 3, at most SEARCH_CYCLES times).
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
 HOP_ROUNDS = 3
 FIRST_ITERATIONS = 100
 REPOLISH_ROUNDS = 2
 REPOLISH_GAIN = 2e-3
+HOP_GAIN = 2e-3
+SEARCH_CYCLES = 2
 # Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
 COLUMN_CACHE_BYTES = 512 * 2**20
 
@@ -162,6 +172,14 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     plan = [("lbfgsb", z_initial), ("paper", z_initial)][:starts]
     plan += [("lbfgsb" if k % 2 == 0 else "paper", rng.random(len(z_initial))) for k in range(2, starts)]
     return plan
+
+
+def _gains(after: tuple, before: tuple, gain: float) -> bool:
+    """A rank ``after`` (Run.rank) that beats ``before``: when both are feasible, an objective lower by
+    more than ``gain`` of its size; else simply a better rank."""
+    if after[0] == 0 and before[0] == 0:
+        return after[1] < before[1] - gain * abs(before[1])
+    return after < before
 
 
 def _distinct_best(outcomes: list[_Outcome], count: int, taken: list[np.ndarray] = ()) -> list[_Outcome]:
@@ -400,23 +418,25 @@ def optimize(
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes)
-        if hops and not cancelled:
+        for _ in range(SEARCH_CYCLES if hops else 0):
+            if cancelled:
+                break
             # Hops from the best design: each spot turned, each power switched, ..., the powers solved
-            # again at that shape (power subproblems, no solve per evaluation); again from a hop that won,
-            # at most HOP_ROUNDS times; then the best distinct hops polished, and polished again while
-            # that gains.
-            hopped = [min(outcomes, key=lambda o: (o.rank, o.index))]
+            # again at that shape (power subproblems, no solve per evaluation); again from a hop that won
+            # by more than HOP_GAIN, at most HOP_ROUNDS times; then the best distinct hops polished, and
+            # polished again while that gains; then all of it again from the best design, while that gains.
+            base = best = min(outcomes, key=lambda o: (o.rank, o.index))
+            n_before = len(outcomes)
             for _ in range(HOP_ROUNDS):
-                best = hopped[-1]
                 stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
                          for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z))]
                 origin.update({a[0]: best.index for a in stage})
                 cancelled = starts.run(stage, outcomes)
                 won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
-                if cancelled or not won.rank < best.rank:
+                if cancelled or not _gains(won.rank, best.rank, HOP_GAIN):
                     break
-                hopped.append(won)
-            picked = [] if cancelled else _distinct_best(outcomes[len(first):], options.multi_start, [hopped[0].z])
+                best = won
+            picked = [] if cancelled else _distinct_best(outcomes[n_before:], options.multi_start, [base.z])
             for round_index in range(1 + REPOLISH_ROUNDS):
                 if cancelled or not picked:
                     break
@@ -427,9 +447,10 @@ def optimize(
                 before = min(o.rank for o in picked)
                 picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
                 after = min(o.rank for o in picked)
-                if round_index and not (after[0] == 0 and before[0] == 0
-                                        and after[1] < before[1] - REPOLISH_GAIN * abs(before[1])):
+                if round_index and not _gains(after, before, REPOLISH_GAIN):
                     break
+            if not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
+                break
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
