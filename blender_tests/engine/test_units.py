@@ -148,11 +148,33 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
         "goals": [{"term": "power"}, {"term": "clear", "sense": "max"}],
         "constraints": [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300}]})
     p = StudyProgress(design.optimizer.max_iterations)
-    fractions = []
+    fractions, stages, done, left = [], [], [], []
+
+    def on_iteration(i):
+        state = p.iteration(i.iteration, i.objective, i.worst_violation, i.stage, i.search_done)
+        fractions.append(state.fraction)
+        stages.append(i.stage)
+        done.append(i.search_done)
+        left.append(state.seconds_left)
+
     study = run_study(room.scene, design, progress=lambda stage, f: fractions.append(p.form_factors(f).fraction),
-                      on_iteration=lambda i: fractions.append(
-                          p.iteration(i.iteration, i.objective, i.worst_violation).fraction))
+                      on_iteration=on_iteration)
     fractions.append(p.finish().fraction)
+    # the default search (method auto) names its stages, in order, and the share of its plan done rises;
+    # the bar follows that share after the form factors' (no time estimate: its stages differ in cost)
+    assert stages[0] == "first starts" and any(s.startswith("hops, cycle 1, round 1") for s in stages)
+
+    def planned(label):  # (cycle, hops 0 / polish 1, round): the plan's order
+        if label == "first starts":
+            return (0, 0, 0)
+        kind, cycle, round_ = label.split(", ")
+        return (int(cycle.split()[1]), 0 if kind == "hops" else 1, int(round_.split()[1]))
+
+    keys = [planned(label) for label in stages]
+    assert keys == sorted(keys) and len(set(keys)) >= 2
+    assert all(0 <= d < 1 for d in done) and np.all(np.diff(done) >= 0)
+    assert all(seconds is None for seconds in left)
+    assert fractions[-2] == pytest.approx(0.2 + 0.8 * done[-1])
     # the winner may be a hop whose powers were already optimal (0 iterations of its own); the run's starts
     # together iterate
     assert study.result.total_iterations >= 5

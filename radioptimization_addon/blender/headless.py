@@ -125,8 +125,11 @@ class Progress:
 
     def iteration(self, info) -> None:
         test_pause("optimize")
-        state = self.tracker.iteration(info.iteration, info.objective, info.worst_violation)
+        state = self.tracker.iteration(info.iteration, info.objective, info.worst_violation, info.stage,
+                                       info.search_done)
         left = "" if state.seconds_left is None else f"  about {format_seconds(state.seconds_left)} left"
+        if info.stage:
+            left = f"  search: {info.stage}{left}"
         self.line(f"iteration {info.iteration:4d}  objective {info.objective: .6g}  "
                   f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s{left}")
 

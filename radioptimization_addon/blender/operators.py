@@ -96,6 +96,7 @@ def _optimize_target(job):
             ev = info.evaluation
             report("iteration", iteration=info.iteration, objective=float(info.objective),
                    violation=float(info.worst_violation), power=float(ev.terms.get("power", 0.0)),
+                   stage=info.stage, search_done=info.search_done,
                    corner=model.corner_radiance(ev.solution), achieved=problem.goal_results(ev))
             if cancelled():
                 raise Cancelled()
@@ -356,10 +357,12 @@ class RADIOPT_OT_optimize(_JobOperator, bpy.types.Operator):
         st.objective = data["objective"]
         st.violation = data["violation"]
         st.total_power = data["power"]
-        state = self._progress_tracker.iteration(data["iteration"], data["objective"], data["violation"])
+        state = self._progress_tracker.iteration(data["iteration"], data["objective"], data["violation"],
+                                                 data.get("stage", ""), data.get("search_done"))
         st.progress = state.fraction
         left = "" if state.seconds_left is None else f", about {format_seconds(state.seconds_left)} left"
-        st.message = f"Iteration {data['iteration']}: objective {data['objective']:.5g}{left}"
+        stage = f" ({data['stage']})" if data.get("stage") else ""
+        st.message = f"Iteration {data['iteration']}{stage}: objective {data['objective']:.5g}{left}"
         if data.get("achieved"):
             stats.store_goal_results(bscene, self._job.active_goal_rows, data["achieved"])
         if self._timer is not None:

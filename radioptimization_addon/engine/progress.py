@@ -10,7 +10,9 @@ last iterations (a least-squares line through log m) gives the iterations until 
 ``CONVERGED`` (at least a quarter of those done, at most the iterations left); the estimated total is
 smoothed from iteration to iteration. The bar is ``k / total`` of the optimizer's share, never moves
 back, and stays below 1 until the study ends; the time left is ``(total − k) × the measured time per
-iteration``.
+iteration``. Method auto's search (optimize/multistart.py) runs far more iterations than one start's
+budget over its stages; its iterations carry the share of its planned stages done, which the bar then
+follows, without a time estimate.
 """
 
 from __future__ import annotations
@@ -104,7 +106,14 @@ class StudyProgress:
             return float(left)
         return float(min(left, max(1.0, (math.log(CONVERGED) - current) / slope)))
 
-    def iteration(self, k: int, objective: float, violation: float = 0.0) -> ProgressState:
+    def iteration(self, k: int, objective: float, violation: float = 0.0, stage: str = "",
+                  search_done: float | None = None) -> ProgressState:
+        """An optimizer's iteration ``k``. Method auto's search passes its ``stage`` and the share of its
+        planned stages done (``search_done``): the bar follows that plan, and no time is estimated (the
+        stages differ in cost, and the ones not needed are skipped)."""
+        if search_done is not None:
+            return self._advance(self.share + (1 - self.share) * float(search_done), None,
+                                 f"Search: {stage}, iteration {k}")
         now = self.clock()
         if self.t_optimize is None:
             self.t_optimize, self.k_first = now, k

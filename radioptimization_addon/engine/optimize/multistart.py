@@ -174,6 +174,17 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     return plan
 
 
+# Method auto's plan for progress reports: the first starts, then per cycle its hop rounds and polishes,
+# each an equal share of the bar (a stage that is not needed is skipped, so the bar jumps ahead).
+_CYCLE_STEPS = HOP_ROUNDS + 1 + REPOLISH_ROUNDS
+_PLAN_STEPS = 1 + SEARCH_CYCLES * _CYCLE_STEPS
+
+
+def _plan_step(label: str, step: int) -> tuple[str, float, float]:
+    """(label, share of the plan done before, after) of the plan's ``step`` (0: the first starts)."""
+    return label, step / _PLAN_STEPS, (step + 1) / _PLAN_STEPS
+
+
 def _gains(after: tuple, before: tuple, gain: float) -> bool:
     """A rank ``after`` (Run.rank) that beats ``before``: when both are feasible, an objective lower by
     more than ``gain`` of its size; else simply a better rank."""
@@ -335,10 +346,20 @@ class _Starts:
             os.unlink(self.problem_file)
         return False
 
-    def run(self, starts: list[tuple], outcomes: list[_Outcome]) -> bool:
+    def run(self, starts: list[tuple], outcomes: list[_Outcome], stage: tuple[str, float, float] | None = None) -> bool:
         """Run ``starts`` ((index, method, z0, max_iterations, keep_best) each), append their outcomes;
-        True if the callback stopped the run (the workers are then stopped, the finished starts kept)."""
+        True if the callback stopped the run (the workers are then stopped, the finished starts kept).
+        ``stage``: (label, share done before, share done after) of method auto's plan, for the callback's
+        ``IterationInfo.stage`` and ``search_done`` (advanced by the starts this process has finished)."""
         starts = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
+        callback, n0 = self.callback, len(outcomes)
+        if stage is not None and callback is not None:
+            label, lo, hi = stage
+
+            def callback(info, report=self.callback):
+                info.stage = label
+                info.search_done = lo + (hi - lo) * min(len(outcomes) - n0, len(starts)) / max(len(starts), 1)
+                return report(info)
         pending = {}
         if self.pool is not None:  # every start is offered to the workers, which take them from the front
             for a in starts:
@@ -355,7 +376,7 @@ class _Starts:
                 continue  # a worker has it
             pending.pop(a[0], None)
             try:
-                outcomes.append(_run_start(self.problem, *a, callback=self.callback, t_start=self.t_start,
+                outcomes.append(_run_start(self.problem, *a, callback=callback, t_start=self.t_start,
                                            iteration0=self.reported))
             except _Cancelled as stop:
                 outcomes.append(stop.outcome)
@@ -417,8 +438,8 @@ def optimize(
     with _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts:
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
-        cancelled = starts.run(stage, outcomes)
-        for _ in range(SEARCH_CYCLES if hops else 0):
+        cancelled = starts.run(stage, outcomes, _plan_step("first starts", 0) if hops else None)
+        for cycle in range(SEARCH_CYCLES if hops else 0):
             if cancelled:
                 break
             # Hops from the best design: each spot turned, each power switched, ..., the powers solved
@@ -427,11 +448,13 @@ def optimize(
             # polished again while that gains; then all of it again from the best design, while that gains.
             base = best = min(outcomes, key=lambda o: (o.rank, o.index))
             n_before = len(outcomes)
-            for _ in range(HOP_ROUNDS):
+            for hop_round in range(HOP_ROUNDS):
                 stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
                          for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z))]
                 origin.update({a[0]: best.index for a in stage})
-                cancelled = starts.run(stage, outcomes)
+                step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
+                                  1 + cycle * _CYCLE_STEPS + hop_round)
+                cancelled = starts.run(stage, outcomes, step)
                 won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
                 if cancelled or not _gains(won.rank, best.rank, HOP_GAIN):
                     break
@@ -443,7 +466,9 @@ def optimize(
                 stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
-                cancelled = starts.run(stage, outcomes)
+                step = _plan_step(f"polish, cycle {cycle + 1}, round {round_index + 1}",
+                                  1 + cycle * _CYCLE_STEPS + HOP_ROUNDS + round_index)
+                cancelled = starts.run(stage, outcomes, step)
                 before = min(o.rank for o in picked)
                 picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
                 after = min(o.rank for o in picked)

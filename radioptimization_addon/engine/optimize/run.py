@@ -30,6 +30,10 @@ class IterationInfo:
     worst_violation: float
     elapsed: float
     evaluation: Evaluation | None = None  # the design solved and measured (its solution, goal values)
+    # method auto (multistart.py): the stage this iteration belongs to ("first starts", "hops, cycle 1,
+    # round 2", ...) and the share of the search's planned stages done (None for the other methods)
+    stage: str = ""
+    search_done: float | None = None
 
 
 class Run:
