@@ -57,7 +57,9 @@ pickled problem: the model's arrays, rebuilding its Embree scene and thread pool
 the front of the list, and the calling process runs, with the callback, the ones no worker has begun,
 from the back. Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
 would start Blender again, so the starts run one after another, with the same result. A
-``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``;
+``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
+(in method auto's search with its stage and the share of the planned stages done: the first starts,
+then per cycle ``HOP_ROUNDS`` hop rounds and ``1 + REPOLISH_ROUNDS`` polishes, an equal share each);
 returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
 and the best of the finished starts and the point reached so far is returned. Everything is
 deterministic for a seed, whatever the number of workers.
