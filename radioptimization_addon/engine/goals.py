@@ -62,7 +62,8 @@ def soft_extremum(values: np.ndarray, scale: float, kind: str) -> tuple[float, n
     """Smooth min or max (see module docstring) and its gradient with respect to the values."""
     t = (SOFT_EXTREMUM_SHARPNESS / scale) * (values if kind == "max" else -values)
     # log-sum-exp and its softmax weights from one exponential (scipy.special's logsumexp and softmax
-    # each make their own, with array-API checks: 0.39 ms a call, a fifth of a hop's time)
+    # each make their own, with array-API checks: ~0.1 ms a pair of calls against 5–12 µs here, measured
+    # on 50–3,000 values; under the profiler they were a fifth of a hop's time)
     top = float(t.max())
     e = np.exp(t - top)
     total = float(e.sum())

@@ -63,7 +63,7 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
         z = z_best.copy()
         z[i] = 0.0 if z_best[i] > 0.5 else 1.0
         out.append(z)
-    for i in (i for i, (_, label) in enumerate(names) if label == "exponent" and EXPONENT_STEP > 0):
+    for i in (i for i, (_, label) in enumerate(names) if label == "exponent"):
         for step in (EXPONENT_STEP, -EXPONENT_STEP):
             z = z_best.copy()
             z[i] = np.clip(z[i] + step, 0.0, 1.0)
