@@ -6,9 +6,9 @@ import pytest
 
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
-from radioptimization_addon.engine.optimize import build_problem, optimize
+from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
 from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, hop_plan, mirror_hops
-from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES, _run_start, start_plan
+from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES, _run_start, _Starts, start_plan
 from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
 from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
@@ -348,6 +348,37 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
     plan = start_plan("auto", 4, 3, v.to_unit(v.initial))
     again = optimize(problem, options=design.optimizer, seed=3, plan=[(m, z.copy()) for m, z in plan])
     assert again.start_objectives == two.start_objectives[:4] and again.starts == 4
+
+
+def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeypatch):
+    """Within a stage and across stages, a start with the same method, point, iterations and penalty as
+    one run before gets that start's outcome under its own index, without running; the copy is what
+    running it gives (every start begins from a reset problem), bit for bit."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    ran = []
+
+    def counted(problem, index, *args, **kwargs):
+        ran.append(index)
+        return _run_start(problem, index, *args, **kwargs)
+
+    monkeypatch.setattr(multistart, "_run_start", counted)
+    a, b = np.array([0.9, 0.2]), np.array([0.3, 0.7])
+    outcomes = []
+    with _Starts(problem, 1, 1000.0, None, 0.0) as starts:
+        starts.run([(0, "lbfgsb", a, 30, True), (1, "lbfgsb", b, 30, True), (2, "lbfgsb", a.copy(), 30, True),
+                    (3, "scan", a, 30, True)], outcomes)
+        starts.run([(4, "lbfgsb", b.copy(), 30, True), (5, "lbfgsb", b, 20, True)], outcomes)
+    # (a scan runs lbfgsb on its power subproblem under its own index too)
+    assert sorted(set(ran)) == [0, 1, 3, 5]  # 2 repeats 0 (same stage), 4 repeats 1 (an earlier stage)
+    by_index = {o.index: o for o in outcomes}
+    assert len(outcomes) == 6 and [by_index[i].repeat_of for i in range(6)] == [None, None, 0, None, 1, None]
+    fresh = _run_start(problem, 2, "lbfgsb", a, 30, True, 1000.0)
+    for copy, original in ((by_index[2], by_index[0]), (by_index[4], by_index[1])):
+        np.testing.assert_array_equal(copy.x, original.x)
+        assert copy.rank == original.rank and copy.evaluations == 0
+    np.testing.assert_array_equal(fresh.x, by_index[2].x)
+    assert fresh.objective == by_index[2].objective and fresh.evaluations > 0
 
 
 def two_boards(turn=60.0):

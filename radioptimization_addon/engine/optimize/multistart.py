@@ -75,7 +75,7 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -164,6 +164,7 @@ class _Outcome:
     evaluations: int
     gradient_evaluations: int
     z: np.ndarray  # x in normalized coordinates
+    repeat_of: int | None = None  # a start that repeats an earlier one: that start's index (_Starts.run)
 
 
 def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -315,10 +316,19 @@ def _worker_start(args) -> _Outcome:
     return _run_start(_WORKER_PROBLEM, *args)
 
 
+def _repeat_key(start: tuple) -> tuple:
+    """What decides a start's outcome (index aside: every start begins from a reset problem)."""
+    _, method, z0, max_iterations, keep_best, penalty_weight = start
+    return method, np.asarray(z0, dtype=np.float64).tobytes(), max_iterations, keep_best, penalty_weight
+
+
 class _Starts:
     """Runs lists of starts: with ``n_workers`` > 1 in a spawn process pool (made once, for every stage)
     besides the calling process, which runs (with the callback) the starts that no worker has begun,
-    from the end of the list."""
+    from the end of the list. A start that repeats one run before (the same method, point, iterations
+    and penalty: a turn clipped onto the range's edge that an edge hop also makes, a polish of a design
+    that its last polish left where it was) is not run again: its outcome is the earlier one's under its
+    own index (``repeat_of``), which is what running it would give, bit for bit."""
 
     def __init__(self, problem: BoundProblem, n_workers: int, penalty_weight: float, callback, t_start: float):
         self.problem, self.n_workers, self.penalty_weight = problem, n_workers, penalty_weight
@@ -326,6 +336,7 @@ class _Starts:
         self.pool: ProcessPoolExecutor | None = None
         self.problem_file: str | None = None
         self.reported = 0  # iterations the callback was told of
+        self.known: dict[tuple, _Outcome] = {}  # outcomes by _repeat_key
 
     def __enter__(self):
         if self.n_workers > 1:
@@ -353,7 +364,12 @@ class _Starts:
         True if the callback stopped the run (the workers are then stopped, the finished starts kept).
         ``stage``: (label, share done before, share done after) of method auto's plan, for the callback's
         ``IterationInfo.stage`` and ``search_done`` (advanced by the starts this process has finished)."""
-        starts = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
+        planned = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
+        keys = [_repeat_key(a) for a in planned]
+        first_of: dict[tuple, int] = {}
+        for a, key in zip(planned, keys, strict=True):
+            first_of.setdefault(key, a[0])
+        starts = [a for a, key in zip(planned, keys, strict=True) if key not in self.known and first_of[key] == a[0]]
         callback, n0 = self.callback, len(outcomes)
         if stage is not None and callback is not None:
             label, lo, hi = stage
@@ -401,6 +417,14 @@ class _Starts:
         if cancelled and self.pool is not None:
             _stop(self.pool)
             self.pool = None
+        key_of = {a[0]: key for a, key in zip(planned, keys, strict=True)}
+        ran = {o.index for o in outcomes[n0:]}
+        self.known.update((key_of[o.index], o) for o in outcomes[n0:])
+        for a, key in zip(planned, keys, strict=True):
+            if a[0] not in ran and key in self.known:  # a repeat (of a start that finished)
+                earlier = self.known[key]
+                outcomes.append(replace(earlier, index=a[0], repeat_of=earlier.index, evaluations=0,
+                                        gradient_evaluations=0))
         return cancelled
 
 
@@ -520,7 +544,7 @@ def optimize(
         gradient_evaluations=sum(o.gradient_evaluations for o in outcomes),
         seconds=time.perf_counter() - t_start,
         starts=len(outcomes),
-        total_iterations=sum(o.iterations for o in outcomes),
+        total_iterations=sum(o.iterations for o in outcomes if o.repeat_of is None),
         baseline_objective=problem.start.objective,
         baseline_terms=dict(problem.start.terms),
         state=ev.state,
