@@ -7,7 +7,7 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
-from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, hop_plan, mirror_hops
+from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, exponent_swaps, hop_plan, mirror_hops
 from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES, _run_start, _Starts, start_plan
 from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
 from radioptimization_addon.engine.optimize.run import Run
@@ -523,6 +523,31 @@ def test_two_spots_exchange_their_beams_mirrored_through_the_plane_between_them(
     # an exchange that would aim a spot out of its range is no hop
     z[[west.direction_index, west.direction_index + 1]] = (1.0, 0.5)  # West 80° off its start, towards +x
     assert mirror_hops(problem, z) == []
+
+
+def test_two_spots_trade_beam_widths_with_their_aims_held():
+    problem = two_spots()
+    v = problem.variables
+    z = np.random.default_rng(3).uniform(0.3, 0.7, v.size)
+    (hop,) = exponent_swaps(problem, z)
+    west, east = (v.spots[k] for k in sorted(v.spots))
+    pair = [west.exponent_index, east.exponent_index]
+    np.testing.assert_array_equal(hop[pair], z[pair[::-1]])
+    rest = np.ones(v.size, dtype=bool)
+    rest[pair] = False
+    np.testing.assert_array_equal(hop[rest], z[rest])  # aims and powers held
+    z[pair] = 0.4
+    assert exponent_swaps(problem, z) == []  # the same beams: no hop
+    # other ranges: the exponents trade, each clipped to its new range (East's [10, 200] takes West's 4 as 10)
+    free = [{"object": "West", "variable": "exponent", "min": 1, "max": 60},
+            {"object": "East", "variable": "exponent", "min": 10, "max": 200}]
+    other = problem_of(problem.model, free, [{"term": "clear", "sense": "max"}])
+    w = other.variables
+    (traded,) = exponent_swaps(other, w.to_unit(np.array([4.0, 50.0])))
+    np.testing.assert_allclose(w.from_unit(traded), [50.0, 10.0], rtol=1e-12)
+    # one free exponent: nothing to trade
+    one = problem_of(problem.model, free[:1], [{"term": "clear", "sense": "max"}])
+    assert exponent_swaps(one, np.array([0.2])) == []
 
 
 def test_a_polish_starts_its_penalty_high_and_keeps_a_met_goal():

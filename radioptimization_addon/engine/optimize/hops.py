@@ -17,6 +17,12 @@ with their exponents and powers. In the conference room the two spots face each 
 and the designs with the west spot on the east wall and the east spot on the south wall and their
 mirror images came out as separate basins that no turn of one spot at a time crossed.
 
+``exponent_swaps`` makes another move on such a pair: the wide beam made narrow and the narrow one wide,
+the aims held. Measured on *private*, seed 0: from the default's design (−3.444; west spot down at
+n = 46, east spot up at n = 7.7) the swap and three polishes reached −4.23, a basin that seed 2's default
+had found (−4.56 there; −4.45 on seed 0's model, polished) and no exponent step reached (46 to 15 is
+three steps, each losing on its own).
+
 At every hop the powers are then solved again (multistart.py, ``_scan_start``).
 """
 
@@ -72,6 +78,35 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
     return out
 
 
+def _nearest_pairs(problem, keys: list[int]) -> list[tuple[int, int]]:
+    """Each of the spots ``keys`` (source indices) with its nearest other one (ties to the lower index),
+    each pair once, in order of first appearance; spots at one position are not paired."""
+    sources = problem.model.sources
+    at = {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in keys}
+    pairs = []
+    for a in keys:
+        others = [b for b in keys if b != a and np.linalg.norm(at[b] - at[a]) > 0]
+        if others:
+            b = min(others, key=lambda b: (np.linalg.norm(at[b] - at[a]), b))
+            if (min(a, b), max(a, b)) not in pairs:
+                pairs.append((min(a, b), max(a, b)))
+    return pairs
+
+
+def _trade(v, z: np.ndarray, z_best: np.ndarray, x: np.ndarray, i: int | None, j: int | None):
+    """Variables ``i`` and ``j`` of ``z`` trade the values they have at the design (``z_best``, its
+    ``x``): where their ranges agree, the normalized values exactly; else the values, each clipped to
+    its new range. A missing variable (None) trades nothing."""
+    if i is None or j is None:
+        return
+    if v.lower[i] == v.lower[j] and v.upper[i] == v.upper[j]:
+        z[i], z[j] = z_best[j], z_best[i]
+    else:
+        xs = v.from_unit(z)
+        xs[i], xs[j] = x[j], x[i]
+        z[[i, j]] = np.clip(v.to_unit(xs)[[i, j]], 0.0, 1.0)
+
+
 def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     """Each free-aimed spot and its nearest free-aimed spot exchange their beams, each mirrored through
     the plane that bisects the two (the plane that maps one spot's position onto the other's), with
@@ -83,15 +118,8 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     sources = problem.model.sources
     at = {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in aimed}
     axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
-    pairs = []
-    for a in aimed:
-        others = [b for b in aimed if b != a and np.linalg.norm(at[b] - at[a]) > 0]
-        if others:
-            b = min(others, key=lambda b: (np.linalg.norm(at[b] - at[a]), b))
-            if (min(a, b), max(a, b)) not in pairs:
-                pairs.append((min(a, b), max(a, b)))
     out = []
-    for a, b in pairs:
+    for a, b in _nearest_pairs(problem, aimed):
         n = (at[b] - at[a]) / np.linalg.norm(at[b] - at[a])
         uv_a = v.aim(a, axes[b] - 2.0 * (axes[b] @ n) * n)
         uv_b = v.aim(b, axes[a] - 2.0 * (axes[a] @ n) * n)
@@ -101,14 +129,22 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
         for k, uv in ((a, uv_a), (b, uv_b)):
             i = v.spots[k].direction_index
             z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
-        for i, j in ((v.spots[a].exponent_index, v.spots[b].exponent_index), (power_of.get(a), power_of.get(b))):
-            if i is None or j is None:
-                continue
-            if v.lower[i] == v.lower[j] and v.upper[i] == v.upper[j]:
-                z[i], z[j] = z_best[j], z_best[i]
-            else:  # other ranges: the values trade places, each clipped to its new range
-                xs = v.from_unit(z)
-                xs[i], xs[j] = x[j], x[i]
-                z[[i, j]] = np.clip(v.to_unit(xs)[[i, j]], 0.0, 1.0)
+        _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
+        _trade(v, z, z_best, x, power_of.get(a), power_of.get(b))
         out.append(z)
+    return out
+
+
+def exponent_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Each spot whose exponent is free and its nearest such spot trade exponents, their aims held: the
+    wide beam made narrow and the narrow one wide (module docstring); a pair with one exponent is no hop."""
+    v = problem.variables
+    x = v.from_unit(z_best)
+    free = [k for k, spot in v.spots.items() if spot.exponent_index is not None]
+    out = []
+    for a, b in _nearest_pairs(problem, free):
+        z = z_best.copy()
+        _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
+        if np.any(z != z_best):
+            out.append(z)
     return out

@@ -13,7 +13,8 @@ points drawn uniformly in the normalized box with ``numpy.random.default_rng(see
 
 Method ``auto`` (the default) searches in three stages, each start from a reset problem (no cached
 evaluation, cold warm-starts; the hops' column cache keeps only solves that start cold, the same bits
-in any process), so a start's result does not depend on which process ran it:
+in any process), so a start's result does not depend on which process ran it, and a start that
+repeats one run before (the same method, point, iterations and penalty) takes that one's outcome:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
    stiff penalty) from the scene's values, further starts alternating from the random points, each at
@@ -24,10 +25,11 @@ in any process), so a start's result does not depend on which process ran it:
    0.231 crossed).
 2. hops from the best design so far (hops.py: ``hop_plan``'s turns of each spot and aims at the edges
    of its range, switches of each power, far ends of each reflectance, steps of each exponent;
-   ``mirror_hops``' exchanges between two spots). At every hop the powers are solved again with the
-   other variables held (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per
-   evaluation; lbfgsb with the goals; each source's solve kept in the problem's column cache, so a hop
-   that turns one spot solves that spot's influence alone). A hop that beats the best by more than
+   ``mirror_hops``' exchanges between two spots, ``exponent_swaps``' trades of two spots' beam widths).
+   At every hop the powers are solved again with the other variables held
+   (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; lbfgsb
+   with the goals; each source's solve kept in the problem's column cache, so a hop that turns one spot
+   solves that spot's influence alone). A hop that beats the best by more than
    ``HOP_GAIN`` starts the next round (at most ``HOP_ROUNDS``; on the conference room's *private*,
    seed 0, the second and third rounds had gained 0.005% and 0.07%). These are the discrete choices a
    gradient does not cross: which wall a spot is aimed at, which lamps stay on, which wall is light or
@@ -86,7 +88,7 @@ from ..raycast import default_threads
 from ..results import GoalResult, LightSetting, VariableResult
 from ..variables import LightingState
 from .evaluation import BoundProblem
-from .hops import hop_plan, mirror_hops
+from .hops import exponent_swaps, hop_plan, mirror_hops
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
@@ -476,7 +478,8 @@ def optimize(
             n_before = len(outcomes)
             for hop_round in range(HOP_ROUNDS):
                 stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
-                         for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z))]
+                         for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z)
+                                                     + exponent_swaps(problem, best.z))]
                 origin.update({a[0]: best.index for a in stage})
                 step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
                                   1 + cycle * _CYCLE_STEPS + hop_round)
