@@ -358,6 +358,35 @@ def test_span_solves_in_row_chunks_do_not_depend_on_threads(monkeypatch):
             np.testing.assert_array_equal(a, b)
 
 
+def test_spread_gives_the_same_bits_on_any_thread_count():
+    """Fᵀ g read from a few rows (an optimizer's goals) sums in row order whatever the row blocks that
+    the thread count makes, so gradients, and the designs that follow them, are the same on any machine
+    (partial sums per block, added after, differed in the last bits between 1 and 2 threads)."""
+    from radioptimization_addon.engine.solver import Transport
+
+    F = _random_transport_matrix()
+    n = F.shape[0]
+    rng = np.random.default_rng(5)
+    rows = np.sort(rng.choice(n, 400, replace=False))
+    g = np.zeros((n, 3))
+    g[rows] = rng.random((len(rows), 3))
+    spreads = {}
+    for threads in (1, 2, 3, 4):
+        tr = Transport(F, threads=threads)
+        assert len(tr.F.blocks) == threads
+        spreads[threads] = tr.spread(g)
+    for threads in (2, 3, 4):
+        np.testing.assert_array_equal(spreads[threads], spreads[1])
+    # the thread count changed on a built transport (an optimizer's processes run one each): the same bits
+    rho, b = rng.uniform(0.2, 0.9, (n, 3)), rng.random((n, 3))
+    x3, _ = tr.solve(rho, b)
+    assert tr.set_threads(1) == 4 and tr.F.pool is None and tr.FT.pool is None
+    x1, _ = tr.solve(rho, b)
+    np.testing.assert_array_equal(x1, x3)
+    np.testing.assert_array_equal(tr.spread(g), spreads[1])
+    assert tr.set_threads(8) == 1 and tr.F.threads == 4  # at most a thread per block
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 def test_spread_keeps_the_rows_sub_blocks_and_stays_exact(threads):
     """transpose_rows keeps the sub-blocks of the rows it read: asked again for the same rows, for other

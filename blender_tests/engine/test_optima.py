@@ -324,10 +324,12 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
     bit for bit what 1 process returns."""
     terms = [{"term": "clear", "sense": "max"}, {"term": "power", "weight": 0.05}]
     runs = {}
+    threads = two_lamps.transport.F.threads
     for workers in (1, 2):
         design = parse_sections(free, terms, [DESK_GOAL], optimizer={"multi_start": 4, "workers": workers,
                                                                      "max_iterations": 40})
         runs[workers] = optimize(build_problem(two_lamps, design), options=design.optimizer, seed=3)
+        assert two_lamps.transport.F.threads == threads  # the processes ran on one thread each, then given back
     one, two = runs[1], runs[2]
     assert two.workers == 2 and one.workers == 1
     assert one.start_methods[:4] == two.start_methods[:4] == ["lbfgsb", "paper", "lbfgsb", "paper"]

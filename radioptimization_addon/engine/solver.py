@@ -81,31 +81,41 @@ class RowBlocks:
         self.shape, self.nnz = A.shape, A.nnz
         threads = threads or default_threads()
         if threads == 1 or A.nnz < PARALLEL_MIN_NNZ:
-            self.blocks, self.starts, self.pool = [_row_block(A, 0, A.shape[0], dtype)], [0], None
+            self.blocks, self.starts, self.pool, self.threads = [_row_block(A, 0, A.shape[0], dtype)], [0], None, 1
             return
         cuts = np.searchsorted(A.indptr, np.linspace(0, A.nnz, threads + 1)[1:-1])
         edges = [0, *sorted(set(int(c) for c in cuts)), A.shape[0]]
         ranges = [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
         self.blocks = [_row_block(A, a, b, dtype) for a, b in ranges]
         self.starts = [a for a, _ in ranges]  # first row of each block
-        self.pool = ThreadPoolExecutor(len(self.blocks), thread_name_prefix="radiopt-matvec")
+        self.threads = len(self.blocks)  # the pool's threads (set_threads)
+        self.pool = ThreadPoolExecutor(self.threads, thread_name_prefix="radiopt-matvec")
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
-        if self.pool is None:
+        if len(self.blocks) == 1:
             return np.asarray(self.blocks[0] @ x)
-        return np.concatenate(list(self.pool.map(lambda block: block @ x, self.blocks)))
+        return np.concatenate(pool_map(self.pool, lambda block: block @ x, self.blocks))
+
+    def set_threads(self, threads: int) -> int:
+        """Multiply the blocks in ``threads`` threads from now on (1: in the calling thread); the blocks,
+        and so every product's bits, stay as they are. Returns the count before."""
+        before, threads = self.threads, min(max(int(threads), 1), len(self.blocks))
+        if threads != before:
+            if self.pool is not None:
+                self.pool.shutdown(wait=True)
+            self.threads = threads
+            self.pool = ThreadPoolExecutor(threads, thread_name_prefix="radiopt-matvec") if threads > 1 else None
+        return before
 
     def transpose_rows(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Aᵀ x for an x that vanishes outside ``rows`` (sorted): only those rows of A are read. The rows'
-        sub-blocks are kept for the last few sets of rows (an optimizer's goals read the same rows at
+        """Aᵀ x for an x that vanishes outside ``rows`` (sorted): only those rows of A are read, as one
+        matrix, so the sums run in row order whatever the blocks (the same bits with any thread count).
+        The rows' matrix is kept for the last few sets of rows (an optimizer's goals read the same rows at
         every gradient; taking them out of the blocks was most of the product)."""
-        out = np.zeros((self.shape[1],) + x.shape[1:])
-        for local, sub in self._rows_blocks(np.asarray(rows)):
-            out += sub.T @ x[local]
-        return out
+        return np.asarray(self._rows_matrix(np.asarray(rows)).T @ x[rows])
 
-    def _rows_blocks(self, rows: np.ndarray) -> list[tuple[np.ndarray, sp.csr_matrix]]:
-        """(rows within the block, those rows of the block) per block that has some of ``rows``."""
+    def _rows_matrix(self, rows: np.ndarray) -> sp.csr_matrix:
+        """Rows ``rows`` (sorted) of A, taken from the blocks that hold them."""
         cache = self.__dict__.setdefault("_rows_cache", {})
         key = rows.tobytes()
         hit = cache.get(key)
@@ -115,12 +125,14 @@ class RowBlocks:
         for start, block in zip(self.starts, self.blocks, strict=True):
             local = rows[(rows >= start) & (rows < start + block.shape[0])]
             if len(local):
-                parts.append((local, block[local - start]))
-        if sum(sub.nnz for _, sub in parts) <= ROWS_CACHE_SHARE * self.nnz:  # kept: small beside A
+                parts.append(block[local - start])
+        sub = (sp.vstack(parts, format="csr") if len(parts) > 1 else parts[0]) if parts else \
+            sp.csr_matrix((0, self.shape[1]))
+        if sub.nnz <= ROWS_CACHE_SHARE * self.nnz:  # kept: small beside A
             if len(cache) >= ROWS_CACHE_SIZE:
                 cache.pop(next(iter(cache)))
-            cache[key] = parts
-        return parts
+            cache[key] = sub
+        return sub
 
     def __del__(self):
         if getattr(self, "pool", None) is not None:
@@ -132,8 +144,8 @@ class RowBlocks:
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self.pool = (ThreadPoolExecutor(len(self.blocks), thread_name_prefix="radiopt-matvec")
-                     if len(self.blocks) > 1 else None)
+        self.pool = (ThreadPoolExecutor(self.threads, thread_name_prefix="radiopt-matvec")
+                     if self.threads > 1 else None)
 
 
 class SolutionSpan:
@@ -452,6 +464,12 @@ class Transport:
         if len(rows) > SPREAD_MAX_ROWS * self.n:
             return self.FT @ g
         return self.F.transpose_rows(g, rows)
+
+    def set_threads(self, threads: int) -> int:
+        """The products' (and ``map``'s) thread count from now on, the same bits (RowBlocks.set_threads);
+        returns the count before: an optimizer whose processes fill the cores runs each on one thread."""
+        self.FT.set_threads(threads)
+        return self.F.set_threads(threads)
 
     def map(self, f, items: list) -> list:
         """pool_map in the products' thread pool (e.g. the spots of an optimizer's evaluation, variables.py)."""

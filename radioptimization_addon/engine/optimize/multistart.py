@@ -430,39 +430,11 @@ class _Starts:
         return cancelled
 
 
-@with_one_blas_thread
-def optimize(
-    problem: BoundProblem,
-    method: str = "lbfgsb",
-    max_iterations: int = 200,
-    starts: int = 1,
-    seed: int = 0,
-    callback=None,
-    penalty_weight: float = PAPER_PENALTY_WEIGHT,
-    options: OptimizerOptions | None = None,
-    workers: int | None = 1,
-    plan: list[tuple[str, np.ndarray]] | None = None,
-) -> OptimizationResult:
-    """Optimize a BoundProblem with ``options`` (or the method, iterations and starts given one by one,
-    checked as the spec's ``optimizer`` section is); see the module docstring. ``workers``: processes
-    for the starts when ``options`` are not given (None: all cores). ``plan``: the starts as
-    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model; no
-    hops)."""
-    if options is None:
-        options = OptimizerOptions.checked({"method": method, "max_iterations": max_iterations,
-                                            "multi_start": starts, "workers": workers})
-    t_start = time.perf_counter()
+def _search(problem, options, plan, first, hops, searched, n_workers, penalty_weight, callback, t_start,
+            outcomes, origin) -> bool:
+    """The stages of ``optimize`` (module docstring): their outcomes appended to ``outcomes``, the start
+    each later stage's start went on from in ``origin``; True if the callback stopped the run."""
     v = problem.variables
-    z_initial = v.to_unit(v.initial)
-    searched = plan is None and options.method == "auto"
-    power = np.array([label == "power" for _, label in v.names], dtype=bool)
-    hops = searched and power.any() and not problem.planes
-    first = plan if plan is not None else start_plan(options.method, options.multi_start, seed, z_initial)
-    n_workers = min(max(len(first), options.multi_start), options.workers or default_threads())
-    if n_workers > 1 and not processes_available():
-        n_workers = 1
-    outcomes: list[_Outcome] = []
-    origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
     with _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts:
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
@@ -505,6 +477,52 @@ def optimize(
                     break
             if not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
                 break
+    return cancelled
+
+
+@with_one_blas_thread
+def optimize(
+    problem: BoundProblem,
+    method: str = "lbfgsb",
+    max_iterations: int = 200,
+    starts: int = 1,
+    seed: int = 0,
+    callback=None,
+    penalty_weight: float = PAPER_PENALTY_WEIGHT,
+    options: OptimizerOptions | None = None,
+    workers: int | None = 1,
+    plan: list[tuple[str, np.ndarray]] | None = None,
+) -> OptimizationResult:
+    """Optimize a BoundProblem with ``options`` (or the method, iterations and starts given one by one,
+    checked as the spec's ``optimizer`` section is); see the module docstring. ``workers``: processes
+    for the starts when ``options`` are not given (None: all cores). ``plan``: the starts as
+    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model; no
+    hops)."""
+    if options is None:
+        options = OptimizerOptions.checked({"method": method, "max_iterations": max_iterations,
+                                            "multi_start": starts, "workers": workers})
+    t_start = time.perf_counter()
+    v = problem.variables
+    z_initial = v.to_unit(v.initial)
+    searched = plan is None and options.method == "auto"
+    power = np.array([label == "power" for _, label in v.names], dtype=bool)
+    hops = searched and power.any() and not problem.planes
+    first = plan if plan is not None else start_plan(options.method, options.multi_start, seed, z_initial)
+    n_workers = min(max(len(first), options.multi_start), options.workers or default_threads())
+    if n_workers > 1 and not processes_available():
+        n_workers = 1
+    outcomes: list[_Outcome] = []
+    origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
+    # Processes that fill the cores each multiply on one thread (the same bits: solver.RowBlocks); the
+    # problem travels to the workers so. Measured on the conference room, two 60-iteration polishes side
+    # by side: 3.4–3.7 s each against 3.6–3.9 s with two threads each.
+    threads = problem.model.transport.set_threads(1) if n_workers > 1 else None
+    try:
+        cancelled = _search(problem, options, plan, first, hops, searched, n_workers, penalty_weight,
+                            callback, t_start, outcomes, origin)
+    finally:
+        if threads is not None:
+            problem.model.transport.set_threads(threads)
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
