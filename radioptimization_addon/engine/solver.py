@@ -25,7 +25,10 @@ solves and makes again only the columns where ρ changed (an optimizer's free re
 
 The products with F and Fᵀ (nearly all of a solve's time) run on row blocks of equal non-zeros in a
 thread pool: scipy's sparse kernels release the GIL, and each row's sum is the same as in one product,
-so results are bit-identical for any thread count (measured on 2 cores: 1.8× faster products).
+so results are bit-identical for any thread count (measured on 2 cores: 1.8× faster products). Fᵀ g
+from a few rows (``Transport.spread``) takes those rows as one matrix, so its sums too run in row order
+whatever the blocks. ``set_threads`` changes the pool's size on a built transport (an optimizer's
+processes that fill the cores run one thread each).
 """
 
 from __future__ import annotations

@@ -55,7 +55,8 @@ scene's spot shapes).
 Processes: with ``workers`` > 1 (default: all cores) and a plain Python interpreter (``sys.executable``
 named python*: the CLI or scripts with the ``bpy`` module), the starts of each stage are offered to a
 ``spawn`` process pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the
-pickled problem: the model's arrays, rebuilding its Embree scene and thread pools), which takes them from
+pickled problem: the model's arrays, rebuilding its Embree scene; while the processes fill the cores each
+multiplies on one thread, the same bits as on more: solver.RowBlocks), which takes them from
 the front of the list, and the calling process runs, with the callback, the ones no worker has begun,
 from the back. Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
 would start Blender again, so the starts run one after another, with the same result. A
@@ -64,7 +65,7 @@ would start Blender again, so the starts run one after another, with the same re
 then per cycle ``HOP_ROUNDS`` hop rounds and ``1 + REPOLISH_ROUNDS`` polishes, an equal share each);
 returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
 and the best of the finished starts and the point reached so far is returned. Everything is
-deterministic for a seed, whatever the number of workers.
+deterministic for a seed, whatever the number of workers and of cores.
 """
 
 from __future__ import annotations
