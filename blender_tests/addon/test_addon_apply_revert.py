@@ -243,8 +243,8 @@ def test_after_apply_cycles_agrees_with_the_prediction(addon):
     assert max(abs(e) for e in errors.values()) < 0.05, errors
 
 
-@pytest.mark.xfail(strict=True, reason="README, Known limits: a small pool on a light mesh refined for the "
-                   "scene's starting light (the default search aims the spot 25° up into a pool on the "
+@pytest.mark.xfail(strict=True, reason="README, Known limits: a small pool on a light mesh that does not "
+                   "follow the optimized light (the default search aims the spot 25° up into a pool on the "
                    "ceiling 0.5 m away; measured: floor −15%, desk −33%, east wall +27% against Cycles)")
 def test_after_apply_cycles_agrees_with_the_prediction_for_a_small_pool(addon):
     """The same with the spot's aim free and its beam up to n = 30: the known gap, kept as a test that
