@@ -146,7 +146,10 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
         {"object": "Spot", "variable": "power"}, {"object": "Spot", "variable": "direction", "max": 40},
         {"object": "Spot", "variable": "exponent"}, {"object": "North Wall", "variable": "reflectance"}],
         "goals": [{"term": "power"}, {"term": "clear", "sense": "max"}],
-        "constraints": [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300}]})
+        "constraints": [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300}],
+        # one process, as in the panel: the callback sees every start (with a worker process, which stages'
+        # iterations the calling process reports depends on which starts the worker took first)
+        "optimizer": {"workers": 1}})
     p = StudyProgress(design.optimizer.max_iterations)
     fractions, stages, done, left = [], [], [], []
 
