@@ -129,8 +129,10 @@ class RowBlocks:
             local = rows[(rows >= start) & (rows < start + block.shape[0])]
             if len(local):
                 parts.append(block[local - start])
-        sub = (sp.vstack(parts, format="csr") if len(parts) > 1 else parts[0]) if parts else \
-            sp.csr_matrix((0, self.shape[1]))
+        if len(parts) > 1:
+            sub = sp.vstack(parts, format="csr")
+        else:  # one block's rows as they are (no rows: an empty matrix)
+            sub = parts[0] if parts else sp.csr_matrix((0, self.shape[1]))
         if sub.nnz <= ROWS_CACHE_SHARE * self.nnz:  # kept: small beside A
             if len(cache) >= ROWS_CACHE_SIZE:
                 cache.pop(next(iter(cache)))

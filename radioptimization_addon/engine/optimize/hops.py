@@ -78,14 +78,18 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
     return out
 
 
-def _nearest_pairs(problem, keys: list[int]) -> list[tuple[int, int]]:
-    """Each of the spots ``keys`` (source indices) with its nearest other one (ties to the lower index),
-    each pair once, in order of first appearance; spots at one position are not paired."""
+def _positions(problem, keys: list[int]) -> dict[int, np.ndarray]:
+    """Where the spots ``keys`` (source indices) are."""
     sources = problem.model.sources
-    at = {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in keys}
+    return {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in keys}
+
+
+def _nearest_pairs(at: dict[int, np.ndarray]) -> list[tuple[int, int]]:
+    """Each spot of ``at`` (source index: position) with its nearest other one (ties to the lower index),
+    each pair once, in order of first appearance; spots at one position are not paired."""
     pairs = []
-    for a in keys:
-        others = [b for b in keys if b != a and np.linalg.norm(at[b] - at[a]) > 0]
+    for a in at:
+        others = [b for b in at if b != a and np.linalg.norm(at[b] - at[a]) > 0]
         if others:
             b = min(others, key=lambda b: (np.linalg.norm(at[b] - at[a]), b))
             if (min(a, b), max(a, b)) not in pairs:
@@ -115,11 +119,10 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     x = v.from_unit(z_best)
     power_of = {k: i for i, k in v.power_variables}
     aimed = [k for k, spot in v.spots.items() if spot.direction_index is not None]
-    sources = problem.model.sources
-    at = {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in aimed}
+    at = _positions(problem, aimed)
     axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
     out = []
-    for a, b in _nearest_pairs(problem, aimed):
+    for a, b in _nearest_pairs(at):
         n = (at[b] - at[a]) / np.linalg.norm(at[b] - at[a])
         uv_a = v.aim(a, axes[b] - 2.0 * (axes[b] @ n) * n)
         uv_b = v.aim(b, axes[a] - 2.0 * (axes[a] @ n) * n)
@@ -142,7 +145,7 @@ def exponent_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
     x = v.from_unit(z_best)
     free = [k for k, spot in v.spots.items() if spot.exponent_index is not None]
     out = []
-    for a, b in _nearest_pairs(problem, free):
+    for a, b in _nearest_pairs(_positions(problem, free)):
         z = z_best.copy()
         _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
         if np.any(z != z_best):

@@ -78,6 +78,7 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -368,11 +369,11 @@ class _Starts:
         ``stage``: (label, share done before, share done after) of method auto's plan, for the callback's
         ``IterationInfo.stage`` and ``search_done`` (advanced by the starts this process has finished)."""
         planned = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
-        keys = [_repeat_key(a) for a in planned]
-        first_of: dict[tuple, int] = {}
-        for a, key in zip(planned, keys, strict=True):
-            first_of.setdefault(key, a[0])
-        starts = [a for a, key in zip(planned, keys, strict=True) if key not in self.known and first_of[key] == a[0]]
+        key_of = {a[0]: _repeat_key(a) for a in planned}
+        first_of: dict[tuple, int] = {}  # each key's first start in this list
+        for a in planned:
+            first_of.setdefault(key_of[a[0]], a[0])
+        starts = [a for a in planned if key_of[a[0]] not in self.known and first_of[key_of[a[0]]] == a[0]]
         callback, n0 = self.callback, len(outcomes)
         if stage is not None and callback is not None:
             label, lo, hi = stage
@@ -420,23 +421,65 @@ class _Starts:
         if cancelled and self.pool is not None:
             _stop(self.pool)
             self.pool = None
-        key_of = {a[0]: key for a, key in zip(planned, keys, strict=True)}
         ran = {o.index for o in outcomes[n0:]}
         self.known.update((key_of[o.index], o) for o in outcomes[n0:])
-        for a, key in zip(planned, keys, strict=True):
-            if a[0] not in ran and key in self.known:  # a repeat (of a start that finished)
-                earlier = self.known[key]
+        for a in planned:
+            earlier = self.known.get(key_of[a[0]])
+            if a[0] not in ran and earlier is not None:  # a repeat (of a start that finished)
                 outcomes.append(replace(earlier, index=a[0], repeat_of=earlier.index, evaluations=0,
                                         gradient_evaluations=0))
         return cancelled
 
 
-def _search(problem, options, plan, first, hops, searched, n_workers, penalty_weight, callback, t_start,
-            outcomes, origin) -> bool:
-    """The stages of ``optimize`` (module docstring): their outcomes appended to ``outcomes``, the start
-    each later stage's start went on from in ``origin``; True if the callback stopped the run."""
+@contextmanager
+def _one_thread_each(problem: BoundProblem, n_workers: int):
+    """While ``n_workers`` > 1 processes fill the cores, each multiplies on one thread (the same bits:
+    solver.RowBlocks); set before the problem is pickled for the workers, given back after. Measured on
+    the conference room: two 60-iteration polishes side by side 3.4–3.7 s each against 3.6–3.9 s with two
+    threads each; a whole default run within noise (65 and 77 s against 72 and 75 s)."""
+    before = problem.model.transport.set_threads(1) if n_workers > 1 else None
+    try:
+        yield
+    finally:
+        if before is not None:
+            problem.model.transport.set_threads(before)
+
+
+@with_one_blas_thread
+def optimize(
+    problem: BoundProblem,
+    method: str = "lbfgsb",
+    max_iterations: int = 200,
+    starts: int = 1,
+    seed: int = 0,
+    callback=None,
+    penalty_weight: float = PAPER_PENALTY_WEIGHT,
+    options: OptimizerOptions | None = None,
+    workers: int | None = 1,
+    plan: list[tuple[str, np.ndarray]] | None = None,
+) -> OptimizationResult:
+    """Optimize a BoundProblem with ``options`` (or the method, iterations and starts given one by one,
+    checked as the spec's ``optimizer`` section is); see the module docstring. ``workers``: processes
+    for the starts when ``options`` are not given (None: all cores). ``plan``: the starts as
+    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model; no
+    hops)."""
+    if options is None:
+        options = OptimizerOptions.checked({"method": method, "max_iterations": max_iterations,
+                                            "multi_start": starts, "workers": workers})
+    t_start = time.perf_counter()
     v = problem.variables
-    with _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts:
+    z_initial = v.to_unit(v.initial)
+    searched = plan is None and options.method == "auto"
+    power = np.array([label == "power" for _, label in v.names], dtype=bool)
+    hops = searched and power.any() and not problem.planes
+    first = plan if plan is not None else start_plan(options.method, options.multi_start, seed, z_initial)
+    n_workers = min(max(len(first), options.multi_start), options.workers or default_threads())
+    if n_workers > 1 and not processes_available():
+        n_workers = 1
+    outcomes: list[_Outcome] = []
+    origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
+    with (_one_thread_each(problem, n_workers),
+          _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts):
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes, _plan_step("first starts", 0) if hops else None)
@@ -478,52 +521,6 @@ def _search(problem, options, plan, first, hops, searched, n_workers, penalty_we
                     break
             if not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
                 break
-    return cancelled
-
-
-@with_one_blas_thread
-def optimize(
-    problem: BoundProblem,
-    method: str = "lbfgsb",
-    max_iterations: int = 200,
-    starts: int = 1,
-    seed: int = 0,
-    callback=None,
-    penalty_weight: float = PAPER_PENALTY_WEIGHT,
-    options: OptimizerOptions | None = None,
-    workers: int | None = 1,
-    plan: list[tuple[str, np.ndarray]] | None = None,
-) -> OptimizationResult:
-    """Optimize a BoundProblem with ``options`` (or the method, iterations and starts given one by one,
-    checked as the spec's ``optimizer`` section is); see the module docstring. ``workers``: processes
-    for the starts when ``options`` are not given (None: all cores). ``plan``: the starts as
-    (method, z0) pairs instead of ``start_plan``'s (a benchmark's wide search on the same model; no
-    hops)."""
-    if options is None:
-        options = OptimizerOptions.checked({"method": method, "max_iterations": max_iterations,
-                                            "multi_start": starts, "workers": workers})
-    t_start = time.perf_counter()
-    v = problem.variables
-    z_initial = v.to_unit(v.initial)
-    searched = plan is None and options.method == "auto"
-    power = np.array([label == "power" for _, label in v.names], dtype=bool)
-    hops = searched and power.any() and not problem.planes
-    first = plan if plan is not None else start_plan(options.method, options.multi_start, seed, z_initial)
-    n_workers = min(max(len(first), options.multi_start), options.workers or default_threads())
-    if n_workers > 1 and not processes_available():
-        n_workers = 1
-    outcomes: list[_Outcome] = []
-    origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
-    # Processes that fill the cores each multiply on one thread (the same bits: solver.RowBlocks); the
-    # problem travels to the workers so. Measured on the conference room, two 60-iteration polishes side
-    # by side: 3.4–3.7 s each against 3.6–3.9 s with two threads each.
-    threads = problem.model.transport.set_threads(1) if n_workers > 1 else None
-    try:
-        cancelled = _search(problem, options, plan, first, hops, searched, n_workers, penalty_weight,
-                            callback, t_start, outcomes, origin)
-    finally:
-        if threads is not None:
-            problem.model.transport.set_threads(threads)
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
