@@ -609,6 +609,39 @@ def test_a_power_subproblem_is_the_problem_at_a_held_shape():
     np.testing.assert_array_equal(problem.powers_of(x, sub), x[:1])
 
 
+def test_linear_goals_rows_on_the_powers_are_one_matrix(two_lamps):
+    """A power-only problem on influence factors: the element-wise constraints of goals linear in the
+    fields (illuminance, luminance, uniformity) have one Jacobian, the same as each element's own
+    gradient and exact for any step; brightness (perceptual, not linear) and a problem with a free
+    reflectance have none (their rows stay one gradient each)."""
+    free = [{"object": "Lamp", "variable": "power", "max": 200}, {"object": "Corner", "variable": "power", "max": 200}]
+    goals = [DESK_GOAL,
+             {"objects": ["North Wall", "West Wall"], "quantity": "illuminance", "stat": "max", "op": "<=",
+              "value": 450.0},
+             {"objects": ["Floor"], "quantity": "luminance", "stat": "max", "op": "<=", "value": 60.0},
+             {"objects": ["Desk"], "quantity": "illuminance", "stat": "uniformity", "op": ">=", "value": 0.7},
+             {"objects": ["Floor"], "quantity": "brightness", "stat": "min", "op": ">=", "value": 1.0}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, goals)
+    assert problem.influence is not None
+    x, step = np.array([80.0, 30.0]), np.array([-17.0, 41.0])
+    ev, moved = problem.evaluate(x), problem.evaluate(x + step)
+    for j in range(4):
+        jac = problem.element_constraint_jacobian(j)
+        g = problem.goals[j]
+        assert jac.shape == (g.count, 2) and np.abs(jac).max() > 0
+        change = g.element_constraints(moved.measures) - g.element_constraints(ev.measures)
+        np.testing.assert_allclose(jac @ step, change, rtol=1e-9, atol=1e-12 * np.abs(change).max())
+        for i in (0, g.count // 2, g.count - 1):
+            one = np.zeros(g.count)
+            one[i] = 1.0
+            np.testing.assert_allclose(jac[i], problem.gradient(ev, 0.0, None, element_coefs={j: one}),
+                                       rtol=1e-9, atol=1e-15)
+    assert problem.element_constraint_jacobian(4) is None
+    with_reflectance = problem_of(two_lamps, free + [{"object": "Desk", "variable": "reflectance"}], LEAST_POWER,
+                                  goals[:2])
+    assert with_reflectance.influence is None and with_reflectance.element_constraint_jacobian(1) is None
+
+
 def test_power_subproblems_share_their_sources_solves(count_calls):
     """The column cache of method auto's hops: a power subproblem takes every source's solve that an
     earlier one made at the same reflectances and shape (the lamp's, and the spot's once it is turned

@@ -141,10 +141,15 @@ class BoundGoal:
             return LUMINOUS_EFFICACY * (m.points[self.goal.work_plane] @ Y_WEIGHTS)
         if q == "brightness":
             return m.field.brightness[i]
-        if q == "illuminance":
-            return LUMINOUS_EFFICACY * (m.element_irradiance[i] @ Y_WEIGHTS)
-        y = m.element_radiosity[i] @ Y_WEIGHTS
-        return y * (LUMINOUS_EFFICACY / np.pi) if q == "luminance" else y
+        return self._field_values(m.element_radiosity, m.element_irradiance)
+
+    def _field_values(self, radiosity: np.ndarray, irradiance: np.ndarray) -> np.ndarray:
+        """q of the elements from the fields (N, 3) B and irradiance: linear in them (not brightness)."""
+        i = self.elements
+        if self.goal.quantity == "illuminance":
+            return LUMINOUS_EFFICACY * (irradiance[i] @ Y_WEIGHTS)
+        y = radiosity[i] @ Y_WEIGHTS
+        return y * (LUMINOUS_EFFICACY / np.pi) if self.goal.quantity == "luminance" else y
 
     def set_scale(self, baseline: float, measures: Measures | None = None):
         """For K = 0: normalize by the starting value (or 1). A uniformity goal also keeps its target's
@@ -233,6 +238,20 @@ class BoundGoal:
         else:
             w = coefficients * ((-1.0 if self.goal.op == ">=" else 1.0) / self.scale)
         self._add_value_cotangent(w, cot)
+
+    @property
+    def linear_in_fields(self) -> bool:
+        """The values are a linear map of the elements' B and irradiance (not brightness, not a work
+        plane's points): a power-only problem's constraints are then linear in its powers."""
+        return self.plane is None and self.goal.quantity != "brightness"
+
+    def element_constraint_slopes(self, radiosity: np.ndarray, irradiance: np.ndarray) -> np.ndarray:
+        """∂c_i/∂s of an elementwise goal (``linear_in_fields``) for a source whose unit strength gives
+        the element fields (N, 3) B and irradiance: the constraints' linear part at those fields."""
+        dv = self._field_values(radiosity, irradiance)
+        if self.goal.stat == "uniformity":
+            return (self.goal.value * float(self.area_weight @ dv) - dv) / self.value_scale
+        return dv * ((-1.0 if self.goal.op == ">=" else 1.0) / self.scale)
 
     @property
     def value_scale(self) -> float:

@@ -691,6 +691,12 @@ class InfluenceFactors:
         b, h = self._combine(self._element, strengths)
         return b, h
 
+    def source_element_fields(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """∂(B, irradiance)/∂s_k (N, 3 each) of each element's visible side: source ``k``'s fields at unit
+        strength (one of ``sources``)."""
+        b, h = self._element[self.sources.index(int(k))]
+        return b, h
+
     def element_radiosity(self, strengths) -> np.ndarray:
         """B (N, 3) of each element's visible side."""
         return self.element_fields(strengths)[0]

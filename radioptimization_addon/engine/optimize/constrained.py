@@ -13,9 +13,10 @@ budget; a new round also restarts a method that stalled). When no element violat
 round's optimum is an optimum of the element-by-element problem: the elements left out are slack.
 An SLSQP round that stalls (status 8) outside the goals hands the start to L-BFGS-B's element-wise
 augmented Lagrangian (penalty.py) from where it stopped.
-Each row's Jacobian is one adjoint solve (none for power-only problems,
-influence factors). The other goals (``avg``, ``ratio``, ``max >=``, ``min <=``, ``=`` on min / max) are
-one constraint on their smooth stat (goals.py states its bounded error).
+Each row's Jacobian is one adjoint solve (none for power-only problems, influence factors, whose rows of
+goals linear in the fields are one matrix made once: ``BoundProblem.element_constraint_jacobian``). The
+other goals (``avg``, ``ratio``, ``max >=``, ``min <=``, ``=`` on min / max) are one constraint on their
+smooth stat (goals.py states its bounded error).
 
 Takes a ``run.Run`` and returns (z, converged, reason).
 """
@@ -67,12 +68,17 @@ class _Rows:
 
     def _rows(self, zz) -> np.ndarray:
         ev = self.p.evaluate(self.run.x_of(zz))
+        v = self.p.variables
         rows = []
         for j, (g, a) in enumerate(zip(self.p.goals, self.active, strict=True)):
             if a is None:
                 e = np.zeros(self.p.n_goals)
                 e[j] = self.signs[j] / self.run.goal_scales[j]
                 rows.append(self.run.grad_z(ev, 0.0, e, f"goal{j}"))
+                continue
+            linear = self.p.element_constraint_jacobian(j)
+            if linear is not None:  # the rows of constraints linear in the design (power subproblems)
+                rows.extend(-linear[a] * v.unit_scale(v.to_unit(ev.x)))
                 continue
             for i in a:
                 one = np.zeros(len(g.elements))

@@ -127,6 +127,7 @@ class BoundProblem:
         self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()
         self._warm_adjoint: dict[str, SolutionSpan] = {}  # per kind of scalar (gradient's tag)
         self.column_cache: dict = {}  # the power subproblems' shared solves (power_subproblem)
+        self._linear_jacobians: dict[int, np.ndarray] = {}  # element_constraint_jacobian's, per goal
         self.reset()  # and: the forward solves' span, no last gradient
         self.adjoint_tolerance: float | None = None  # None: the model's (Settings.tolerance)
         self.forward_tolerance: float | None = None  # likewise, for evaluate's solves
@@ -279,6 +280,24 @@ class BoundProblem:
         return value
 
     # ---- gradients ----
+    def element_constraint_jacobian(self, j: int) -> np.ndarray | None:
+        """∂c_i/∂x (goal ``j``'s elements × the variables) of an elementwise goal when its constraints
+        are linear in the design: a power-only problem on influence factors (its fields are Σ s_k ×
+        source k's) whose goal values are linear in the fields (``BoundGoal.linear_in_fields``). The
+        same at every design, so made once: one product per source instead of an adjoint-free gradient
+        per element (constrained.py's active sets reach hundreds of a wall's elements). None otherwise."""
+        g = self.goals[j]
+        if self.influence is None or not (g.elementwise and g.linear_in_fields):
+            return None
+        jac = self._linear_jacobians.get(j)
+        if jac is None:
+            jac = np.zeros((g.count, self.variables.size))
+            for i, k in self.variables.power_variables:
+                jac[:, i] = g.element_constraint_slopes(*self.influence.source_element_fields(k))
+            jac.setflags(write=False)
+            self._linear_jacobians[j] = jac
+        return jac
+
     def gradient(
         self,
         ev: Evaluation,
