@@ -642,6 +642,34 @@ def test_linear_goals_rows_on_the_powers_are_one_matrix(two_lamps):
     assert with_reflectance.influence is None and with_reflectance.element_constraint_jacobian(1) is None
 
 
+def test_a_hop_solves_its_powers_from_its_own_and_from_half_their_range_and_keeps_the_better(
+        two_lamps, monkeypatch):
+    """The powers' problem at a held shape need not be convex (which lamps carry the light): a hop's
+    powers are solved by SLSQP from the hop's own and from every power at ``SCAN_LEVELS``, and the hop
+    ends at the better of the two on the whole problem."""
+    free = [{"object": "Lamp", "variable": "power", "max": 200}, {"object": "Corner", "variable": "power", "max": 200}]
+    problem = problem_of(two_lamps, free, [{"term": "private", "sense": "max"}, LEAST_POWER[0]], [DESK_GOAL])
+    runs, real = [], multistart._run_start
+
+    def spy(sub, index, method, z0, *args, **kwargs):
+        runs.append((method, np.array(z0), real(sub, index, method, z0, *args, **kwargs)))
+        return runs[-1][2]
+
+    monkeypatch.setattr(multistart, "_run_start", spy)
+    hop = np.array([0.05, 0.95])
+    outcome = multistart._scan_start(problem, 3, hop, 200, 1000.0)
+    assert [m for m, _, _ in runs] == [multistart.SCAN_METHOD] * (1 + len(multistart.SCAN_LEVELS))
+    np.testing.assert_allclose(runs[0][1], hop)
+    for (_, z0, _), level in zip(runs[1:], multistart.SCAN_LEVELS, strict=True):
+        np.testing.assert_array_equal(z0, level)
+    ends = [problem.evaluate(o.x) for _, _, o in runs]
+    best = min(range(len(runs)), key=lambda k: (runs[k][2].rank, k))
+    assert outcome.method == "scan" and outcome.index == 3
+    np.testing.assert_allclose(outcome.x, ends[best].x)
+    assert outcome.objective == pytest.approx(min(ev.objective for ev in ends if ev.goals_met), rel=1e-6)
+    assert outcome.iterations == sum(o.iterations for _, _, o in runs)
+
+
 def test_power_subproblems_share_their_sources_solves(count_calls):
     """The column cache of method auto's hops: a power subproblem takes every source's solve that an
     earlier one made at the same reflectances and shape (the lamp's, and the spot's once it is turned

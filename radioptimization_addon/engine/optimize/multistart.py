@@ -27,11 +27,12 @@ repeats one run before (the same method, point, iterations and penalty) takes th
    of its range, switches of each power, far ends of each reflectance, steps of each exponent;
    ``mirror_hops``' exchanges between two spots, ``exponent_swaps``' trades of two spots' beam widths).
    At every hop the powers are solved again with the other variables held
-   (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; lbfgsb
-   with the goals; each source's solve kept in the problem's column cache, so a hop that turns one spot
-   solves that spot's influence alone). A hop that beats the best by more than
-   ``HOP_GAIN`` starts the next round (at most ``HOP_ROUNDS``; on the conference room's *private*,
-   seed 0, the second and third rounds had gained 0.005% and 0.07%). These are the discrete choices a
+   (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; SLSQP with
+   the goals as constraints, whose rows on the powers are one matrix, from the hop's powers and from
+   every power at ``SCAN_LEVELS``, the best kept; each source's solve kept in the problem's column
+   cache, so a hop that turns one spot solves that spot's influence alone). A hop that beats the best by
+   more than ``HOP_GAIN`` starts the next round (at most ``HOP_ROUNDS``: a round of ~30 hops takes 2–3 s
+   on the conference room, so the hops walk on until no move gains). These are the discrete choices a
    gradient does not cross: which wall a spot is aimed at, which lamps stay on, which wall is light or
    dark, a wide or a narrow beam.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from the design they hopped from
@@ -62,7 +63,8 @@ from the back. Inside the Blender binary (the panel, ``blender -b``) no process 
 would start Blender again, so the starts run one after another, with the same result. A
 ``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
 (in method auto's search with its stage and the share of the planned stages done: the first starts,
-then per cycle ``HOP_ROUNDS`` hop rounds and ``1 + REPOLISH_ROUNDS`` polishes, an equal share each);
+then per cycle its hops (their rounds splitting one share) and ``1 + REPOLISH_ROUNDS`` polishes, an
+equal share each);
 returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
 and the best of the finished starts and the point reached so far is returned. Everything is
 deterministic for a seed, whatever the number of workers and of cores.
@@ -106,12 +108,20 @@ OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # it (or the whole of stages 2 and 3, at most SEARCH_CYCLES times).
 DISTINCT = 0.05
 POLISH_ITERATIONS = 150
-HOP_ROUNDS = 3
+HOP_ROUNDS = 10
 FIRST_ITERATIONS = 100
 REPOLISH_ROUNDS = 2
 REPOLISH_GAIN = 2e-3
 HOP_GAIN = 2e-3
 SEARCH_CYCLES = 2
+# Hops' power subproblems: their method (SLSQP: the goals as constraints, whose rows on the powers are one
+# matrix; measured on the conference room's *private*, seed 0, 30 hops from the default's design: 1.1 s
+# and the best hop −4.16, against 16.9 s and −3.95 with lbfgsb's augmented Lagrangian rounds)
+SCAN_METHOD = "slsqp"
+# ... and its further starts: every power at these normalized levels. The powers' problem is not convex
+# (which lamps carry the light): on *private*, seed 0, a mirror hop's powers led SLSQP to lamps 2 and 4
+# (−2.74), every power at 0.5 to lamps 1 and 3 (−3.90).
+SCAN_LEVELS = (0.5,)
 # Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
 COLUMN_CACHE_BYTES = 512 * 2**20
 
@@ -181,15 +191,17 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     return plan
 
 
-# Method auto's plan for progress reports: the first starts, then per cycle its hop rounds and polishes,
-# each an equal share of the bar (a stage that is not needed is skipped, so the bar jumps ahead).
-_CYCLE_STEPS = HOP_ROUNDS + 1 + REPOLISH_ROUNDS
+# Method auto's plan for progress reports: the first starts, then per cycle its hops (one share, split
+# among its rounds) and polishes, each an equal share of the bar (a stage that is not needed is skipped,
+# so the bar jumps ahead).
+_CYCLE_STEPS = 1 + 1 + REPOLISH_ROUNDS
 _PLAN_STEPS = 1 + SEARCH_CYCLES * _CYCLE_STEPS
 
 
-def _plan_step(label: str, step: int) -> tuple[str, float, float]:
-    """(label, share of the plan done before, after) of the plan's ``step`` (0: the first starts)."""
-    return label, step / _PLAN_STEPS, (step + 1) / _PLAN_STEPS
+def _plan_step(label: str, step: float, width: float = 1.0) -> tuple[str, float, float]:
+    """(label, share of the plan done before, after) of the plan's ``step`` (0: the first starts) that
+    takes ``width`` of a step."""
+    return label, step / _PLAN_STEPS, (step + width) / _PLAN_STEPS
 
 
 def _gains(after: tuple, before: tuple, gain: float) -> bool:
@@ -229,23 +241,33 @@ def _trim_columns(cache: dict):
 
 def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=None, t_start=None,
                 iteration0=0) -> _Outcome:
-    """A hop (method "scan"): the powers optimized (lbfgsb) with every other variable held at z0's values,
-    on the power subproblem (influence factors, no solve per evaluation; the sources' solves shared
-    with earlier hops through the problem's column cache); the outcome on the problem."""
+    """A hop (method "scan"): the powers optimized (``SCAN_METHOD``) with every other variable held at
+    z0's values, on the power subproblem (influence factors, no solve per evaluation; the sources' solves
+    shared with earlier hops through the problem's column cache), from the hop's powers and from each of
+    ``SCAN_LEVELS`` (every power there), the best kept (ranked as the starts, ties to the earlier); the
+    outcome on the problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
     sub = problem.power_subproblem(x0, problem.column_cache)
     _trim_columns(problem.column_cache)
     zs = sub.variables.to_unit(problem.powers_of(x0, sub))
-    try:
-        o = _run_start(sub, index, "lbfgsb", zs, max_iterations, True, penalty_weight, callback, t_start,
-                       iteration0)
-        stopped = None
-    except _Cancelled as stop:
-        o, stopped = stop.outcome, stop
+    runs, stopped = [], None
+    iterations = evaluations = gradients = 0
+    for z in [zs] + [np.full(len(zs), level) for level in SCAN_LEVELS]:
+        try:
+            o = _run_start(sub, index, SCAN_METHOD, z, max_iterations, True, penalty_weight, callback, t_start,
+                           iteration0 + iterations)
+        except _Cancelled as stop:
+            o, stopped = stop.outcome, stop
+        runs.append(o)
+        iterations, evaluations = iterations + o.iterations, evaluations + o.evaluations
+        gradients += o.gradient_evaluations
+        if stopped is not None:
+            break
+    o = min(runs, key=lambda o: o.rank)  # (min keeps the first of equals)
     problem.reset()
     ev = problem.evaluate(problem.with_powers(x0, sub, o.x))
     outcome = _Outcome(index, "scan", Run.rank(ev), ev.x.copy(), ev.objective, o.converged, o.reason, o.history,
-                       o.iterations, o.evaluations + 1, o.gradient_evaluations, problem.variables.to_unit(ev.x))
+                       iterations, evaluations + 1, gradients, problem.variables.to_unit(ev.x))
     if stopped is not None:
         raise _Cancelled(outcome)
     return outcome
@@ -498,7 +520,7 @@ def optimize(
                                                      + exponent_swaps(problem, best.z))]
                 origin.update({a[0]: best.index for a in stage})
                 step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
-                                  1 + cycle * _CYCLE_STEPS + hop_round)
+                                  1 + cycle * _CYCLE_STEPS + hop_round / HOP_ROUNDS, 1 / HOP_ROUNDS)
                 cancelled = starts.run(stage, outcomes, step)
                 won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
                 if cancelled or not _gains(won.rank, best.rank, HOP_GAIN):
@@ -512,7 +534,7 @@ def optimize(
                          for j, o in enumerate(picked)]
                 origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
                 step = _plan_step(f"polish, cycle {cycle + 1}, round {round_index + 1}",
-                                  1 + cycle * _CYCLE_STEPS + HOP_ROUNDS + round_index)
+                                  1 + cycle * _CYCLE_STEPS + 1 + round_index)
                 cancelled = starts.run(stage, outcomes, step)
                 before = min(o.rank for o in picked)
                 picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
