@@ -68,7 +68,6 @@ class _Rows:
 
     def _rows(self, zz) -> np.ndarray:
         ev = self.p.evaluate(self.run.x_of(zz))
-        v = self.p.variables
         rows = []
         for j, (g, a) in enumerate(zip(self.p.goals, self.active, strict=True)):
             if a is None:
@@ -77,8 +76,8 @@ class _Rows:
                 rows.append(self.run.grad_z(ev, 0.0, e, f"goal{j}"))
                 continue
             linear = self.p.element_constraint_jacobian(j)
-            if linear is not None:  # the rows of constraints linear in the design (power subproblems)
-                rows.extend(-linear[a] * v.unit_scale(v.to_unit(ev.x)))
+            if linear is not None:  # the rows of constraints linear in the design (power-only problems)
+                rows.extend(-linear[a] * self.run.dx_dz(ev))
                 continue
             for i in a:
                 one = np.zeros(len(g.elements))

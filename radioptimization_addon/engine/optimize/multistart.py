@@ -251,23 +251,20 @@ def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=Non
     _trim_columns(problem.column_cache)
     zs = sub.variables.to_unit(problem.powers_of(x0, sub))
     runs, stopped = [], None
-    iterations = evaluations = gradients = 0
     for z in [zs] + [np.full(len(zs), level) for level in SCAN_LEVELS]:
         try:
-            o = _run_start(sub, index, SCAN_METHOD, z, max_iterations, True, penalty_weight, callback, t_start,
-                           iteration0 + iterations)
+            runs.append(_run_start(sub, index, SCAN_METHOD, z, max_iterations, True, penalty_weight, callback,
+                                   t_start, iteration0 + sum(o.iterations for o in runs)))
         except _Cancelled as stop:
-            o, stopped = stop.outcome, stop
-        runs.append(o)
-        iterations, evaluations = iterations + o.iterations, evaluations + o.evaluations
-        gradients += o.gradient_evaluations
-        if stopped is not None:
+            runs.append(stop.outcome)
+            stopped = stop
             break
     o = min(runs, key=lambda o: o.rank)  # (min keeps the first of equals)
     problem.reset()
     ev = problem.evaluate(problem.with_powers(x0, sub, o.x))
     outcome = _Outcome(index, "scan", Run.rank(ev), ev.x.copy(), ev.objective, o.converged, o.reason, o.history,
-                       iterations, evaluations + 1, gradients, problem.variables.to_unit(ev.x))
+                       sum(r.iterations for r in runs), sum(r.evaluations for r in runs) + 1,
+                       sum(r.gradient_evaluations for r in runs), problem.variables.to_unit(ev.x))
     if stopped is not None:
         raise _Cancelled(outcome)
     return outcome

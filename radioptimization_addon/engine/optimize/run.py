@@ -133,9 +133,13 @@ class Run:
                 2.0 * self.penalty_weight * self.areas * v * dv_dh / self.goal_scales)
 
     def grad_z(self, ev: Evaluation, objective_coef, goal_coefs, tag, element_coefs=None) -> np.ndarray:
-        v = self.p.variables
         g = self.p.gradient(ev, objective_coef, goal_coefs, tag=tag, element_coefs=element_coefs)
-        return g * v.unit_scale(v.to_unit(ev.x))
+        return g * self.dx_dz(ev)
+
+    def dx_dz(self, ev: Evaluation) -> np.ndarray:
+        """dx/dz (diagonal) at an evaluation's design: ∂f/∂z = ∂f/∂x · dx/dz."""
+        v = self.p.variables
+        return v.unit_scale(v.to_unit(ev.x))
 
     # ---- methods ----
     def solve(self, z0: np.ndarray):
