@@ -1,7 +1,8 @@
 """How close the default optimizer comes to the best design found by a wide search, per study and seed.
 
     PYTHONPATH=. .venv/bin/python scripts/bench_optimum.py [--studies clear private open_office cornell_box
-        bench] [--seeds 0 1 2 3 4] [--search-starts 32] [--workers N] [--json OUT.json]
+        bench] [--seeds 0 1 2 3 4] [--search-starts 32] [--workers N] [--cross] [--cross-polish]
+        [--json OUT.json]
 
 Studies: the demo's two conference-room studies (``clear``, ``private``: scripts/demo.py's specs), the
 other samples (sample_blends/*.json, their scenes read from the .blend with the bpy module) and ``bench``,
@@ -19,7 +20,10 @@ cores, spread ≤ 1%.
 ``--cross`` then evaluates every seed's default design on every seed's model (no optimization) and prints,
 per design, the spread of its objective over the models: the model's own noise at a fixed design (its
 direct-light samples and form-factor rays), which bounds how closely the defaults of different seeds can
-agree.
+agree. ``--cross-polish`` polishes every seed's default design on every other seed's model, as method
+auto polishes (cross_polish): the best feasible of them is a reference found by other runs of this
+product on the same model, and each default's gap to it is printed (the wide search from random points
+ends far from the conference room's defaults, so its gap says little there).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 from radioptimization_addon.engine.optimize import optimize  # noqa: E402
+from radioptimization_addon.engine.optimize.multistart import POLISH_ITERATIONS, REPOLISH_ROUNDS  # noqa: E402
 from radioptimization_addon.engine.problem import OptimizerOptions  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections, parse_spec  # noqa: E402
 from radioptimization_addon.engine.study import StudyDriver  # noqa: E402
@@ -131,6 +136,32 @@ def cross_evaluate(name: str, problems: dict, designs: dict) -> None:
           f"{100 * max(goal_noise):.2f}%", flush=True)
 
 
+def cross_polish(name: str, problems: dict, designs: dict, options, rows: list[dict]) -> None:
+    """The reference of the issue's first target where a wide search falls short: on every seed's model,
+    every other seed's default design polished as method auto polishes (``POLISH_ITERATIONS`` of lbfgsb
+    from a stiff penalty, ``1 + REPOLISH_ROUNDS`` rounds, each from the last one's end; all of a model's in
+    one process pool). The best feasible of them and of the model's own default is "the best found by
+    other runs of this product"; each row gets it (``cross_best``, ``cross_from``: the seed whose design
+    it came from) and the default's gap to it (``cross_gap``), printed per seed."""
+    for m, problem in problems.items():
+        row = next(r for r in rows if r["study"] == name and r["seed"] == m)
+        others = [s for s in designs if s != m]
+        zs = [problem.variables.to_unit(designs[s]) for s in others]
+        polish = replace(options, method="auto", multi_start=len(zs), max_iterations=POLISH_ITERATIONS)
+        best, where = (row["default"], m) if row["feasible"] else (np.inf, None)
+        t0 = time.perf_counter()
+        for _ in range(1 + REPOLISH_ROUNDS):
+            r = optimize(problem, options=polish, plan=[("polish", z) for z in zs])
+            zs = [problem.variables.to_unit(x) for x in r.start_designs]
+            if r.feasible and r.objective < best:
+                best, where = r.objective, others[r.best_start]
+        gap = (row["default"] - best) / max(abs(best), 1e-12)
+        row.update(cross_best=best, cross_from=where, cross_gap=gap)
+        print(f"{name:12s} seed {m} default {row['default']:.5g}; the other seeds' designs polished on its "
+              f"model: best {best:.5g} (seed {where}'s design; {time.perf_counter() - t0:.0f} s) "
+              f"gap {100 * gap:+.2f}%", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--studies", nargs="+", default=["clear", "private", "open_office", "cornell_box", "bench"])
@@ -140,6 +171,9 @@ def main() -> int:
     ap.add_argument("--json", help="write the rows to this file")
     ap.add_argument("--cross", action="store_true",
                     help="evaluate each seed's default design on every seed's model (the model's own noise)")
+    ap.add_argument("--cross-polish", action="store_true",
+                    help="polish each seed's default design on every other seed's model: the best is the "
+                         "reference of the default's gap (cross_gap) where the search's is weaker")
     ap.add_argument("--best-from", nargs="+", default=[], metavar="JSON",
                     help="earlier --json files: their search's best (same study and seed) is the reference "
                          "when this run searches less (the default can be re-measured without the search)")
@@ -166,7 +200,7 @@ def main() -> int:
             t1 = time.perf_counter()
             default = driver.optimize()
             seconds = time.perf_counter() - t1
-            if args.cross:
+            if args.cross or args.cross_polish:
                 problems[seed], designs[seed] = problem, default.x
             row = {"study": name, "seed": seed, "elements": int(driver.model.elements.count),
                    "default": default.objective, "seconds": seconds, "setup_seconds": t1 - t0,
@@ -198,6 +232,11 @@ def main() -> int:
             print(f"{name:12s} spread of the default over seeds {args.seeds}: {100 * spread:.2f}%", flush=True)
         if args.cross and len(problems) > 1:
             cross_evaluate(name, problems, designs)
+        if args.cross_polish and len(problems) > 1:
+            cross_polish(name, problems, designs, d.optimizer, rows)
+            worst = max(r["cross_gap"] for r in rows if r["study"] == name)
+            print(f"{name:12s} the default's largest gap to the other seeds' polished designs: "
+                  f"{100 * worst:+.2f}%", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

@@ -339,6 +339,9 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
     np.testing.assert_array_equal(one.x, two.x)
     assert one.objective == two.objective and one.best_start == two.best_start
     assert one.start_objectives == two.start_objectives
+    assert len(one.start_designs) == one.starts  # each start's design, the kept one's the result's
+    np.testing.assert_array_equal(np.array(one.start_designs), np.array(two.start_designs))
+    np.testing.assert_array_equal(one.start_designs[one.best_start], one.x)
     # the kept start is the best one (its final evaluation, solved again from cold, agrees to 1e-9)
     assert one.objective == pytest.approx(min(one.start_objectives), rel=1e-9, abs=1e-12)
     assert one.start_objectives[one.best_start] == min(one.start_objectives)

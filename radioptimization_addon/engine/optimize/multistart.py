@@ -156,6 +156,7 @@ class OptimizationResult:
     best_method: str = ""  # its method
     start_methods: list[str] = field(default_factory=list)  # the method of every start run
     start_objectives: list[float] = field(default_factory=list)  # each finished start's objective
+    start_designs: list[np.ndarray] = field(default_factory=list)  # ... and its design x
     workers: int = 1  # processes that ran starts (1: all in the calling process)
 
     @property
@@ -592,5 +593,6 @@ def optimize(
         best_method=best_method,
         start_methods=[o.method for o in outcomes],
         start_objectives=[o.objective for o in outcomes],
+        start_designs=[o.x for o in outcomes],
         workers=n_workers,
     )
