@@ -63,6 +63,26 @@ def test_area_light_over_a_floor_closed_form_average():
     assert got == pytest.approx(100.0 * parallel_rectangles(1, 1, 0.5), rel=0.01)
 
 
+def unit_wall_integral(points):
+    """∫ cos θ_p cos θ_q / r² dA over the unit wall x, z ∈ [0, 1] in the plane y = 0, seen from floor points
+    (x, y, 0), y ≥ 0, normal +z; in closed form (the integrand z·y / ((x_q − x)² + y² + z²)², integrated
+    over z and then over x_q by hand), so the corners on the shared edge cost no adaptive quadrature; checked
+    against that quadrature (test_sensors.rectangle_integral) below."""
+    x, y = np.asarray(points, float)[:, 0], np.asarray(points, float)[:, 1]
+    s = np.sqrt(y * y + 1.0)
+    return 0.5 * (np.arctan((1 - x) / y) + np.arctan(x / y)) - 0.5 * y / s * (
+        np.arctan((1 - x) / s) + np.arctan(x / s))
+
+
+def test_the_unit_walls_closed_form_is_the_quadrature():
+    from test_sensors import rectangle_integral
+
+    points = np.array([[0.5, 0.5, 0.0], [0.1, 0.05, 0.0], [0.9, 0.3, 0.0], [1.4, 0.2, 0.0]])
+    expect = [rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]) for p in points]
+    np.testing.assert_allclose(unit_wall_integral(points), expect, rtol=1e-7)
+    assert unit_wall_integral([[0.5, 1e-9, 0.0]])[0] == pytest.approx(np.pi / 2, rel=1e-6)  # on the edge: F = 1/2
+
+
 def grid_floor_under_emitting_wall(rho, radiance, cuts=4):
     """A unit floor of cuts × cuts quads (reflectance rho) and a unit wall of radiance L standing on its
     edge y = 0: (the floor, the model)."""
@@ -78,15 +98,12 @@ def grid_floor_under_emitting_wall(rho, radiance, cuts=4):
 def test_radiosity_at_the_corners_of_plates_sharing_an_edge_within_1_percent():
     """The floor's corner values by point sensors (the Radiosity attribute's quantity, B/π = ρ E/π) on a
     4 × 4 grid of quads against adaptive quadrature at the same points, the shared edge included."""
-    from test_sensors import rectangle_integral
-
     rho, radiance = 0.5, 2.0
     floor, model = grid_floor_under_emitting_wall(rho, radiance)
     sensors = corner_sensors(model, ["Floor"])
     got = corner_radiance(model, model.solve(), sensors)["Floor"][:, 0]
     points = sensors["Floor"][0].points
-    expect = np.array([rho * radiance / np.pi * rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0])
-                       for p in points])
+    expect = rho * radiance / np.pi * unit_wall_integral(points)
     assert np.min(points[:, 1]) < 1e-3  # corners on the shared edge are read just inside the floor
     assert np.mean(got) == pytest.approx(np.mean(expect), rel=0.01)
     assert np.max(np.abs(got / expect - 1)) < 0.01
@@ -118,14 +135,11 @@ def test_written_corner_colours_of_plates_sharing_an_edge_within_1_percent():
     the same floor: every corner within 1% of ρ L/π · ∫ over the wall at its vertex's sensor (the issue
     measured the Radiosity attribute 3.0% low here). At the wall's end the value depends on the
     direction a point approaches the vertex from, so the reference is taken at the sensor itself."""
-    from test_sensors import rectangle_integral
-
     rho, radiance = 0.5, 2.0
     floor, model = grid_floor_under_emitting_wall(rho, radiance)
     got = corner_light(model, model.solve(), names=["Floor"]).radiance["Floor"][:, 0]
     points, _, corners, sensor, _ = shared_sensors(floor)
-    expect = np.array([rho * radiance / np.pi * rectangle_integral(p, [0, 0, 1], [0, 0, 0], [1.0, 0, 0], [0, 0, 1.0])
-                       for p in points])  # per sensor (vertex)
+    expect = rho * radiance / np.pi * unit_wall_integral(points)  # per sensor (vertex)
     assert np.min(points[:, 1]) < 1e-3  # the shared edge's corners are among them
     assert np.max(np.abs(got[corners] / expect[sensor] - 1)) < 0.01
 
