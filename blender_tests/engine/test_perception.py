@@ -7,7 +7,7 @@ from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.meshing import CLASS_EXCLUDED, CLASS_HORIZONTAL, CLASS_WALL
 from radioptimization_addon.engine.objectives import INDSCAL, Measures, Objective, TermLibrary
 from radioptimization_addon.engine.perception import LUMINOUS_EXITANCE_FLOOR, Perception
-from radioptimization_addon.engine.photometry import Y_WEIGHTS
+from radioptimization_addon.engine.photometry import y_weights
 from radioptimization_addon.engine.problem import ObjectiveTerm
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene
@@ -24,7 +24,7 @@ def model():
 
 def reference_brightness(b, area, considered, floor=LUMINOUS_EXITANCE_FLOOR, alpha=None):
     """Paper §2.3.1 written out independently: L (lambert) = M/10⁴, α = area-weighted mean log10 L."""
-    m = 683.0 * (b @ Y_WEIGHTS) + floor  # Y of BT.709 (colour-science: 0.2126, 0.7152, 0.0722)
+    m = 683.0 * (b @ y_weights()) + floor  # Y of BT.709 (colour-science: 0.2126, 0.7152, 0.0722)
     log_l = np.log10(m / 1e4)
     if alpha is None:
         alpha = np.sum(area[considered] * log_l[considered]) / np.sum(area[considered])
@@ -50,7 +50,7 @@ def test_brightness_matches_the_paper_formula(model, rng):
 
 
 def test_luminance_weights_are_bt709():
-    np.testing.assert_allclose(Y_WEIGHTS, [0.2126, 0.7152, 0.0722], atol=1e-4)
+    np.testing.assert_allclose(y_weights(), [0.2126, 0.7152, 0.0722], atol=1e-4)
 
 
 def test_known_value():
@@ -172,7 +172,7 @@ def test_pattern_terms_follow_the_paper(model, rng):
     diffs = np.array(diffs)
     rms = np.sqrt(np.sum(a[walls] * diffs**2) / np.sum(a[walls]))
     assert t["non_uniform"] == pytest.approx(-rms, rel=1e-9)
-    assert t["energy"] == pytest.approx(np.sum(a * (np.full((el.count, 3), 0.5) @ Y_WEIGHTS)), rel=1e-12)
+    assert t["energy"] == pytest.approx(np.sum(a * (np.full((el.count, 3), 0.5) @ y_weights())), rel=1e-12)
     assert t["power"] == pytest.approx(50.0)
     for name, coefficients in INDSCAL.items():
         assert t[name] == pytest.approx(sum(w * t[b] for b, w in coefficients.items()), rel=1e-12)

@@ -50,7 +50,7 @@ import numpy as np
 
 from .errors import InputError
 from .objectives import Cotangent, Measures
-from .photometry import LUMINOUS_EFFICACY, Y_WEIGHTS
+from .photometry import LUMINOUS_EFFICACY, y_weights
 from .problem import DesignGoal
 from .targets import check_selection, element_areas
 from .work_planes import plane_sensors
@@ -138,7 +138,7 @@ class BoundGoal:
         q = self.goal.quantity
         i = self.elements
         if self.plane is not None:
-            return LUMINOUS_EFFICACY * (m.points[self.goal.work_plane] @ Y_WEIGHTS)
+            return LUMINOUS_EFFICACY * (m.points[self.goal.work_plane] @ y_weights())
         if q == "brightness":
             return m.field.brightness[i]
         return self._field_values(m.element_radiosity, m.element_irradiance)
@@ -147,8 +147,8 @@ class BoundGoal:
         """q of the elements from the fields (N, 3) B and irradiance: linear in them (not brightness)."""
         i = self.elements
         if self.goal.quantity == "illuminance":
-            return LUMINOUS_EFFICACY * (irradiance[i] @ Y_WEIGHTS)
-        y = radiosity[i] @ Y_WEIGHTS
+            return LUMINOUS_EFFICACY * (irradiance[i] @ y_weights())
+        y = radiosity[i] @ y_weights()
         return y * (LUMINOUS_EFFICACY / np.pi) if self.goal.quantity == "luminance" else y
 
     def set_scale(self, baseline: float, measures: Measures | None = None):
@@ -262,16 +262,16 @@ class BoundGoal:
         q = self.goal.quantity
         i = self.elements
         if self.plane is not None:
-            g = LUMINOUS_EFFICACY * w[:, None] * Y_WEIGHTS[None, :]
+            g = LUMINOUS_EFFICACY * w[:, None] * y_weights()[None, :]
             key = self.goal.work_plane
             cot.points[key] = cot.points[key] + g if key in cot.points else g
         elif q == "brightness":
             cot.brightness[i] += w
         elif q == "illuminance":
-            cot.irradiance[i] += LUMINOUS_EFFICACY * w[:, None] * Y_WEIGHTS[None, :]
+            cot.irradiance[i] += LUMINOUS_EFFICACY * w[:, None] * y_weights()[None, :]
         else:
             k = LUMINOUS_EFFICACY / np.pi if q == "luminance" else 1.0
-            cot.radiosity[i] += k * w[:, None] * Y_WEIGHTS[None, :]
+            cot.radiosity[i] += k * w[:, None] * y_weights()[None, :]
 
     # ---- normalized residuals ----
     def residual(self, value: float) -> float:

@@ -45,7 +45,7 @@ import scipy.sparse as sp
 
 from .meshing import CLASS_HORIZONTAL, CLASS_WALL
 from .perception import BrightnessField, Perception
-from .photometry import Y_WEIGHTS
+from .photometry import y_weights
 from .problem import TERMS, ObjectiveTerm
 
 BASE_TERMS = ("energy", "power", "brightness", "non_uniform", "peripheral")
@@ -141,7 +141,7 @@ class TermLibrary:
         """Every term of the library."""
         p = m.field.brightness
         base = {
-            "energy": float(self.energy_weight @ (m.element_radiosity @ Y_WEIGHTS)),
+            "energy": float(self.energy_weight @ (m.element_radiosity @ y_weights())),
             "power": float(m.strengths @ m.flux_per_strength),
             "brightness": float(self.all_weight @ p),
             "non_uniform": -float(np.sqrt(self._wall_mean_square(p) + NON_UNIFORM_EPSILON)),
@@ -160,7 +160,7 @@ class TermLibrary:
         """cot += scale · ∂(Σ_b c_b · base term b)/∂(measures)."""
         c = {b: scale * coefficients.get(b, 0.0) for b in BASE_TERMS}
         if c["energy"]:
-            cot.radiosity += c["energy"] * self.energy_weight[:, None] * Y_WEIGHTS[None, :]
+            cot.radiosity += c["energy"] * self.energy_weight[:, None] * y_weights()[None, :]
         if c["power"]:
             cot.strength += c["power"] * m.flux_per_strength
         if c["brightness"]:

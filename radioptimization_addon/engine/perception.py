@@ -41,7 +41,7 @@ import numpy as np
 
 from .errors import InputError
 from .meshing import CLASS_EXCLUDED
-from .photometry import LUMINOUS_EFFICACY, Y_WEIGHTS
+from .photometry import LUMINOUS_EFFICACY, y_weights
 
 LUMINOUS_EXITANCE_FLOOR = 1e-3  # lm/m², added to M before the logarithm
 LAMBERT_PER_LM_M2 = 1e-4  # L (lambert) = M (lm/m²) / 10⁴
@@ -105,7 +105,7 @@ class Perception:
         """max(M, 0) + M_floor (N,) lm/m² and where M >= 0. Luminous exitance M is clamped at 0: a dark
         element's radiosity can come out of the solver a hair below 0 (an error within the solve's
         tolerance), which the logarithm must not see."""
-        lum = LUMINOUS_EFFICACY * (element_radiosity @ Y_WEIGHTS)
+        lum = LUMINOUS_EFFICACY * (element_radiosity @ y_weights())
         lit = lum >= 0
         return np.where(lit, lum, 0.0) + self.exitance_floor, lit
 
@@ -139,4 +139,4 @@ class Perception:
             d_alpha = float(r @ (0.4 * field.log_luminance - 0.8 * u - 2.584))
             d_ell = d_ell + d_alpha * self.adaptation_weights
         d_m = np.where(field.lit, d_ell / (field.exitance * LN10), 0.0)
-        return (d_m * LUMINOUS_EFFICACY)[:, None] * Y_WEIGHTS[None, :]
+        return (d_m * LUMINOUS_EFFICACY)[:, None] * y_weights()[None, :]

@@ -7,15 +7,26 @@ Luminance weights come from colour-science's ITU-R BT.709 RGB -> XYZ matrix (its
 from __future__ import annotations
 
 import warnings
+from functools import cache
 
 import numpy as np
 
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore")  # colour warns about optional matplotlib at import
-    import colour
-
 LUMINOUS_EFFICACY = 683.0  # lm/W
-Y_WEIGHTS = np.asarray(colour.RGB_COLOURSPACES["ITU-R BT.709"].matrix_RGB_to_XYZ[1], dtype=np.float64)
+
+
+@cache
+def y_weights() -> np.ndarray:
+    """The Y row of colour-science's BT.709 RGB -> XYZ matrix. colour-science is imported here, on the first
+    luminance, not with the module: its import takes ~0.8 s (all of its subpackages), which every process
+    importing the add-on paid (Blender's start-up with the extension enabled, each CLI run that stops at a
+    bad file or spec)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # colour warns about optional matplotlib at import
+        import colour
+
+    w = np.asarray(colour.RGB_COLOURSPACES["ITU-R BT.709"].matrix_RGB_to_XYZ[1], dtype=np.float64)
+    w.setflags(write=False)
+    return w
 
 
 def srgb_decode(values) -> np.ndarray:
@@ -35,7 +46,7 @@ def srgb_encode(linear) -> np.ndarray:
 
 def luminance(rgb) -> np.ndarray:
     """Y of linear Rec.709 RGB, over the last axis."""
-    return np.asarray(rgb, dtype=np.float64) @ Y_WEIGHTS
+    return np.asarray(rgb, dtype=np.float64) @ y_weights()
 
 
 def illuminance_lx(irradiance_rgb) -> np.ndarray:
