@@ -28,6 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     options = argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
+    # Options, paths and the spec checked before Blender's module loads (~2 s): bad input answers at once.
+    from radioptimization_addon.blender.invocation import precheck
+
+    code = precheck(options)
+    if code is not None:
+        return code
     try:
         import bpy  # noqa: F401
     except ImportError:

@@ -302,6 +302,32 @@ def test_hostile_input_exits_with_one_line_and_leaves_everything_as_it_was(case,
     check_case(case, tmp_path, variants, timeout=30 if case in SETTINGS_CASES else TIMEOUT)
 
 
+def test_bad_input_is_answered_before_blenders_module_loads(tmp_path):
+    """The CLI checks its options, paths and spec before it loads bpy (blender/invocation.py's
+    ``precheck``): with bpy made unimportable, a bad option, a missing input and a bad spec still get the
+    run's one-line answers and exit 2, and good input goes on to the run (None) leaving no file behind."""
+    bad = tmp_path / "s.json"
+    bad.write_text("{ nope")
+    out = tmp_path / "new folder" / "out.blend"
+    calls = [["--frobnicate"], [str(tmp_path / "missing.blend")], [str(SAMPLE), "--spec", str(bad)],
+             [str(SAMPLE), "--out", str(out)]]
+    code = "\n".join([
+        "import sys",
+        "sys.modules['bpy'] = None",  # any import of bpy now fails
+        f"sys.path.insert(0, {str(ROOT)!r})",
+        "from radioptimization_addon.blender.invocation import precheck",
+        f"print(*[precheck(c) for c in {calls!r}])",
+    ])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=TIMEOUT)
+    assert proc.stdout.split() == ["2", "2", "2", "None"], proc.stderr
+    lines = message_lines(proc.stderr)
+    assert len(lines) == 3, proc.stderr
+    assert "unrecognized arguments: --frobnicate" in lines[0]
+    assert "missing.blend: no such .blend file" in lines[1]
+    assert "s.json: not valid JSON" in lines[2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]  # the output folder probed, then removed
+
+
 def test_enough_cases():
     assert len(CASES) >= 40 and len({c.id for c in CASES}) == len(CASES)
 

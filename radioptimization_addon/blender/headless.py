@@ -18,7 +18,6 @@ signal, or change the files, at a known moment. Unset, it costs one dict lookup.
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import sys
@@ -30,7 +29,6 @@ import bpy
 import numpy as np
 
 from ..engine import report as report_module
-from ..engine import spec as spec_module
 from ..engine.blas_threads import one_blas_thread
 from ..engine.errors import InputError, one_line
 from ..engine.perception import Perception
@@ -43,43 +41,15 @@ from . import apply as apply_module
 from . import color_attributes, output_files
 from . import job as job_module
 from .extract import extract_scene
+from .invocation import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, ArgumentError, checked_files, input_path, parser
 from .problem_properties import check_applicable, object_settings_to_scene, problem_from_scene
 
-EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
 PAUSE_ENV, RESUME_ENV = "RADIOPTIMIZE_TEST_PAUSE", "RADIOPTIMIZE_TEST_RESUME"
 PAUSE_STAGES, PAUSE_SECONDS = ("form_factors", "optimize", "writing"), 120
 
 
 class Interrupted(Exception):
     pass
-
-
-class _ArgError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """Bad options are bad input (exit 2 with one line), not argparse's own exit."""
-
-    def error(self, message):
-        raise _ArgError(message)
-
-
-def parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="radioptimize.py",
-        description="Goal-based lighting design of a .blend scene: radiosity baseline and optimization.",
-    )
-    p.add_argument("input", nargs="?", help="input .blend (inside Blender: the file Blender opened)")
-    p.add_argument("--spec", help="design problem (JSON, version 1), merged over the .blend's properties")
-    p.add_argument("--solve-only", action="store_true", help="baseline radiosity only, no optimization")
-    p.add_argument("--out", help="output .blend (never the input, unless --overwrite-input is given)")
-    p.add_argument("--overwrite-input", action="store_true",
-                   help="allow --out to be the input .blend (it is replaced only when the run completes)")
-    p.add_argument("--report", help="machine-readable report (JSON); an HTML page is written beside it")
-    p.add_argument("--images", help="directory for before/after pictures (PNG)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    return p
 
 
 _paused: set[str] = set()
@@ -134,21 +104,6 @@ class Progress:
                   f"violation {info.worst_violation:.3g}  elapsed {time.perf_counter() - self.t0:.1f} s{left}")
 
 
-def _input_path(args) -> Path:
-    """The input .blend (checked to exist, not yet opened)."""
-    if args.input:
-        path = Path(os.path.abspath(args.input))
-        if not path.is_file():
-            what = "is a folder, not a .blend file" if path.is_dir() else "no such .blend file"
-            raise InputError(f"{output_files.quoted_path(path)}: {what}")
-        if path.suffix.lower() != ".blend":
-            raise InputError(f"{output_files.quoted_path(path)}: not a .blend file")
-        return path
-    if bpy.data.filepath:
-        return Path(os.path.abspath(bpy.data.filepath))
-    raise InputError("no input: give INPUT.blend (or run inside Blender with a saved file)")
-
-
 def _open_input(path: Path) -> None:
     # Never run scripts embedded in the file.
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
@@ -193,22 +148,11 @@ def _problem_for(bscene, engine_scene, spec_path: str | None, override: DesignPr
     return override.merged_over(base)
 
 
-def picture_names(solve_only: bool, cycles: bool = False) -> list[str]:
-    """The PNGs ``--images`` receives (see ``_pictures``): the element-mesh pictures of each state, the
-    convergence chart, the user's own meshes with the colours written, and the Cycles render if asked."""
-    labels = ("before",) if solve_only else ("before", "after")
-    names = [f"{label}_{kind}.png" for label in labels for kind in ("radiosity", "illuminance")]
-    if not solve_only:
-        names.append("convergence.png")
-    names.append(f"{labels[-1]}_colors.png")
-    return [*names, "cycles.png"] if cycles else names
-
-
 def run(argv: list[str]) -> int:
     """Run the CLI with ``argv`` (the options; inside Blender, what follows ``--``)."""
     try:
         args = parser().parse_args(argv)
-    except _ArgError as exc:
+    except ArgumentError as exc:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     progress = Progress(args.quiet)
@@ -217,19 +161,10 @@ def run(argv: list[str]) -> int:
                     if _main_thread() else {})
     outputs = None
     try:
-        input_path = _input_path(args)
-        if args.spec is not None and not Path(args.spec).is_file():
-            what = "is not a regular file" if os.path.exists(args.spec) else "no such file"
-            raise InputError(f"--spec {output_files.quoted_path(args.spec)}: {what}")
-        # The spec is read first (bad JSON is refused before anything else) and says whether a Cycles
-        # render is among the pictures.
-        override = spec_module.load_spec(args.spec) if args.spec is not None else None
-        cycles = override is not None and override.images.cycles_samples is not None
-        outputs = output_files.plan_outputs(
-            input_path=input_path, spec_path=args.spec, out=args.out, report=args.report, images=args.images,
-            picture_names=picture_names(args.solve_only, cycles), overwrite_input=args.overwrite_input)
+        path = input_path(args, bpy.data.filepath)
+        override, outputs = checked_files(args, path)
         with one_blas_thread():  # the job's results do not depend on the core count (blas_threads.py)
-            return _run(args, progress, input_path, outputs, override)
+            return _run(args, progress, path, outputs, override)
     except InputError as exc:
         print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
