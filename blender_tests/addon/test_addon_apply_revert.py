@@ -243,6 +243,7 @@ def test_after_apply_cycles_agrees_with_the_prediction(addon):
     assert max(abs(e) for e in errors.values()) < 0.05, errors
 
 
+@pytest.mark.cycles_rooms  # the known gap's canary: on one line (pyproject.toml, lines)
 @pytest.mark.xfail(strict=True, reason="README, Known limits: a small pool on a light mesh that does not "
                    "follow the optimized light (the default search aims the spot 25° up into a pool on the "
                    "ceiling 0.5 m away; measured: floor −15%, desk −33%, east wall +27% against Cycles)")

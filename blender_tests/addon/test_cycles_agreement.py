@@ -24,8 +24,8 @@ from radioptimization_addon.engine.radiosity import RadiosityModel, Settings  # 
 from radioptimization_addon.engine.sensors import corner_light  # noqa: E402
 
 ROOM = (3.0, 4.0, 2.7)
-# Cycles bakes of whole rooms at many samples: run on the 3.11 line only (pyproject.toml, lines).
-pytestmark = pytest.mark.slow
+# Cycles bakes of whole rooms at many samples: run on the 3.13 line only (pyproject.toml, lines).
+pytestmark = pytest.mark.cycles_rooms
 
 SAMPLES = 128  # point/spot scene; the emissive scene needs more for the bake noise to settle
 
