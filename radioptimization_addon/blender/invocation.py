@@ -101,12 +101,15 @@ def precheck(options: list[str]) -> int | None:
             return EXIT_BAD_INPUT
         if not args.input:
             return None
+        outputs = None
         try:
             _, outputs = checked_files(args, input_path(args, ""))
         except InputError as exc:
             print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
             return EXIT_BAD_INPUT
-        outputs.discard()
+        finally:
+            if outputs is not None:  # the folders it made, also when interrupted
+                outputs.discard()
         return None
     except KeyboardInterrupt:
         print("radioptimize: interrupted; no output was written", file=sys.stderr)
