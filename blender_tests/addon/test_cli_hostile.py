@@ -4,8 +4,9 @@
 Every case asserts the exit code, exactly one ``radioptimize:`` line on stderr that names the problem,
 no traceback, the input .blend byte-identical, and the folder holding the input and the outputs listed
 afterwards: nothing in it but what was there before (no output, no hidden temporary file, no
-``.blend1``). Cases that fail on their arguments or paths exit before a scene is opened, so they cost
-about the start of Blender's Python module each; the scene cases use the Cornell box.
+``.blend1``). Cases that fail on their arguments, paths or spec exit before Blender's Python module is
+loaded (blender/invocation.py), so they cost about a Python start each; the scene cases use the Cornell
+box.
 
 The signal tests pause the run at a named stage with the CLI's test hook (``RADIOPTIMIZE_TEST_PAUSE``,
 see blender/headless.py), send SIGINT or SIGTERM there, and check that all of the run's outputs or none
