@@ -41,7 +41,7 @@ from . import apply as apply_module
 from . import color_attributes, output_files
 from . import job as job_module
 from .extract import extract_scene
-from .invocation import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, ArgumentError, checked_files, input_path, parser
+from .invocation import EXIT_INTERNAL, EXIT_OK, ArgumentError, checked_files, input_path, parser, refuse
 from .problem_properties import check_applicable, object_settings_to_scene, problem_from_scene
 
 PAUSE_ENV, RESUME_ENV = "RADIOPTIMIZE_TEST_PAUSE", "RADIOPTIMIZE_TEST_RESUME"
@@ -153,8 +153,7 @@ def run(argv: list[str]) -> int:
     try:
         args = parser().parse_args(argv)
     except ArgumentError as exc:
-        print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return refuse(exc)
     progress = Progress(args.quiet)
     _Interruption.seen = False
     old_handlers = ({sig: signal.signal(sig, _raise_interrupted) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -166,8 +165,7 @@ def run(argv: list[str]) -> int:
         with one_blas_thread():  # the job's results do not depend on the core count (blas_threads.py)
             return _run(args, progress, path, outputs, override)
     except InputError as exc:
-        print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return refuse(exc)
     except (KeyboardInterrupt, Interrupted):
         print(f"radioptimize: interrupted; {_outcome(outputs)}", file=sys.stderr)
         return EXIT_INTERNAL

@@ -1,6 +1,6 @@
 """The headless CLI's invocation (design.md §3), without bpy: its options, and every check of them that
 needs no scene (the input .blend's path, the spec file and its content, the output paths). The CLI runs
-these checks before Blender's Python module is loaded, so bad input answers in ~0.7 s instead of ~2 s
+these checks before Blender's Python module is loaded, so bad input answers in ~0.5 s instead of ~2 s
 (``precheck``); the run itself (headless.py) makes the same checks with the same functions again, so the
 messages are the same whichever makes them."""
 
@@ -89,28 +89,27 @@ def checked_files(args, path: Path) -> tuple[DesignProblem | None, output_files.
     return override, outputs
 
 
+def refuse(exc: Exception) -> int:
+    """Bad input: its one line on stderr, and the exit code."""
+    print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
 def precheck(options: list[str]) -> int | None:
     """The checks above, before bpy is loaded: EXIT_BAD_INPUT with the run's own one-line message, or None
     (nothing wrong found, or no INPUT given: inside Blender only bpy knows the file; the run checks
-    again). Nothing is left behind: the output plan is discarded."""
+    again). Nothing is left behind: the output plan is discarded, also when interrupted."""
+    outputs = None
     try:
-        try:
-            args = parser().parse_args(options)
-        except ArgumentError as exc:
-            print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        if not args.input:
-            return None
-        outputs = None
-        try:
+        args = parser().parse_args(options)
+        if args.input:
             _, outputs = checked_files(args, input_path(args, ""))
-        except InputError as exc:
-            print(f"radioptimize: {one_line(exc)}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        finally:
-            if outputs is not None:  # the folders it made, also when interrupted
-                outputs.discard()
         return None
+    except (ArgumentError, InputError) as exc:
+        return refuse(exc)
     except KeyboardInterrupt:
         print("radioptimize: interrupted; no output was written", file=sys.stderr)
         return EXIT_INTERNAL
+    finally:
+        if outputs is not None:
+            outputs.discard()
