@@ -1,6 +1,9 @@
 """Optimizers on problems with a known optimum, the impressions' effect, and the run contract
 (callback, cancellation, multi-start, infeasible goals, result fields)."""
 
+import multiprocessing
+import os
+
 import numpy as np
 import pytest
 
@@ -270,6 +273,23 @@ def test_callback_sees_every_iteration_and_can_stop(two_lamps):
     assert result.cancelled and np.all(np.isfinite(result.x))
 
 
+def test_a_search_in_two_processes_stops_when_the_callback_says_so(two_lamps):
+    """Stopped from the callback while the worker runs a start of its own: the run returns the best so far
+    and leaves no process behind."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    design = parse_sections(free, LEAST_POWER, [DESK_GOAL], optimizer={"multi_start": 4, "workers": 2})
+    seen = []
+
+    def stop_at_three(info):
+        seen.append(info.iteration)
+        return "stop" if len(seen) == 3 else None
+
+    result = optimize(build_problem(two_lamps, design), options=design.optimizer, callback=stop_at_three)
+    assert result.cancelled and result.reason == "cancelled" and len(seen) == 3
+    assert result.workers == 2 and np.all(np.isfinite(result.x))
+    assert multiprocessing.active_children() == []
+
+
 def test_the_first_round_solves_looser_and_the_reported_design_at_the_models_tolerance(one_lamp):
     """lbfgsb's first round (ftol 10⁻⁴) solves forward at FORWARD_TOLERANCE_FACTOR × the model's
     tolerance, the later rounds at the model's; the reported design is solved again at the model's, and
@@ -384,6 +404,29 @@ def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeyp
         assert copy.rank == original.rank and copy.evaluations == 0
     np.testing.assert_array_equal(fresh.x, by_index[2].x)
     assert fresh.objective == by_index[2].objective and fresh.evaluations > 0
+
+
+def test_a_worker_takes_the_first_start_while_this_process_runs_the_last(two_lamps):
+    """With 2 processes a stage's first start goes to the worker before this process takes the last one
+    from the back, and each process takes the next start left when its own ends (offered to the pool all
+    at once, both starts of a polish round had run one after the other in one process)."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    points = [np.array([0.9, 0.2]), np.array([0.3, 0.7]), np.array([0.5, 0.5]), np.array([0.1, 0.9]),
+              np.array([0.7, 0.4]), np.array([0.2, 0.2])]
+    outcomes = []
+    with _Starts(problem, 2, 1000.0, None, 0.0) as starts:
+        starts.run([(0, "lbfgsb", points[0], 30, True), (1, "lbfgsb", points[1], 30, True)], outcomes)
+        starts.run([(k, "paper", points[k], 30, True) for k in range(2, 6)], outcomes)
+    by_index = {o.index: o for o in outcomes}
+    here = os.getpid()
+    assert sorted(by_index) == list(range(6))
+    assert by_index[0].process != here and by_index[1].process == here
+    assert by_index[2].process != here and by_index[5].process == here
+    assert len({o.process for o in outcomes}) == 2
+    for k in range(6):  # what a worker returns is what this process makes of the same start
+        alone = _run_start(problem, k, by_index[k].method, points[k], 30, True, 1000.0)
+        np.testing.assert_array_equal(alone.x, by_index[k].x)
 
 
 def two_boards(turn=60.0):

@@ -54,12 +54,12 @@ planes or no free power skip stages 2 and 3 (a power subproblem's work-plane poi
 scene's spot shapes).
 
 Processes: with ``workers`` > 1 (default: all cores) and a plain Python interpreter (``sys.executable``
-named python*: the CLI or scripts with the ``bpy`` module), the starts of each stage are offered to a
-``spawn`` process pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the
-pickled problem: the model's arrays, rebuilding its Embree scene; while the processes fill the cores each
-multiplies on one thread, the same bits as on more: solver.RowBlocks), which takes them from
-the front of the list, and the calling process runs, with the callback, the ones no worker has begun,
-from the back. Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
+named python*: the CLI or scripts with the ``bpy`` module), the starts of each stage run in a ``spawn``
+process pool (bpy is not fork-safe; a spawned worker imports only the engine and receives the pickled
+problem: the model's arrays, rebuilding its Embree scene; while the processes fill the cores each
+multiplies on one thread, the same bits as on more: solver.RowBlocks) and in the calling process: each
+worker is handed the next start from the front of the list when its last one ends, and the calling
+process runs, with the callback, the next from the back (``_Starts.run``). Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
 would start Blender again, so the starts run one after another, with the same result. A
 ``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
 (in method auto's search with its stage and the share of the planned stages done: the first starts,
@@ -77,8 +77,10 @@ import os
 import pickle
 import sys
 import tempfile
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections import deque
+from concurrent.futures import CancelledError, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -124,6 +126,8 @@ SCAN_METHOD = "slsqp"
 SCAN_LEVELS = (0.5,)
 # Hops' power subproblems share their sources' solves (the problem's column cache) up to this size.
 COLUMN_CACHE_BYTES = 512 * 2**20
+# A stopped run waits at most this long for the threads that fed its workers (_Starts.run).
+FEEDER_JOIN_SECONDS = 5.0
 
 
 @dataclass
@@ -180,6 +184,7 @@ class _Outcome:
     gradient_evaluations: int
     z: np.ndarray  # x in normalized coordinates
     repeat_of: int | None = None  # a start that repeats an earlier one: that start's index (_Starts.run)
+    process: int = 0  # the process that ran it (os.getpid()): which process took which start
 
 
 def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -265,7 +270,8 @@ def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=Non
     ev = problem.evaluate(problem.with_powers(x0, sub, o.x))
     outcome = _Outcome(index, "scan", Run.rank(ev), ev.x.copy(), ev.objective, o.converged, o.reason, o.history,
                        sum(r.iterations for r in runs), sum(r.evaluations for r in runs) + 1,
-                       sum(r.gradient_evaluations for r in runs), problem.variables.to_unit(ev.x))
+                       sum(r.gradient_evaluations for r in runs), problem.variables.to_unit(ev.x),
+                       process=os.getpid())
     if stopped is not None:
         raise _Cancelled(outcome)
     return outcome
@@ -300,7 +306,7 @@ def _run_start(problem, index, method, z0, max_iterations, keep_best, penalty_we
         outcome = _Outcome(index, method, run.rank(ev), ev.x.copy(), ev.objective, converged, reason,
                            list(run.history), run.start_iterations, problem.evaluations - evaluations0,
                            problem.gradient_evaluations - gradients0,
-                           np.clip(np.asarray(z, dtype=np.float64), 0.0, 1.0))
+                           np.clip(np.asarray(z, dtype=np.float64), 0.0, 1.0), process=os.getpid())
     finally:
         problem.adjoint_tolerance = saved_adjoint
     if stopped:
@@ -348,8 +354,8 @@ def _repeat_key(start: tuple) -> tuple:
 
 class _Starts:
     """Runs lists of starts: with ``n_workers`` > 1 in a spawn process pool (made once, for every stage)
-    besides the calling process, which runs (with the callback) the starts that no worker has begun,
-    from the end of the list. A start that repeats one run before (the same method, point, iterations
+    besides the calling process, which runs (with the callback) the starts from the end of the list
+    while the workers take them from the front, one at a time (``run``). A start that repeats one run before (the same method, point, iterations
     and penalty: a turn clipped onto the range's edge that an edge hop also makes, a polish of a design
     that its last polish left where it was) is not run again: its outcome is the earlier one's under its
     own index (``repeat_of``), which is what running it would give, bit for bit."""
@@ -387,36 +393,49 @@ class _Starts:
         """Run ``starts`` ((index, method, z0, max_iterations, keep_best) each), append their outcomes;
         True if the callback stopped the run (the workers are then stopped, the finished starts kept).
         ``stage``: (label, share done before, share done after) of method auto's plan, for the callback's
-        ``IterationInfo.stage`` and ``search_done`` (advanced by the starts this process has finished)."""
+        ``IterationInfo.stage`` and ``search_done`` (advanced by the starts finished in any process).
+
+        Each worker holds one start at a time: a thread per worker (``_feed``) hands it the first start
+        left at the front of the list when its last one ends, while this process takes the last one left
+        at the back. Offered all at once, the pool's queue had marked starts as taken before a worker was
+        free (or this process had taken them back before the queue had): measured on the conference
+        room's *private*, seed 4, a polish round's two 150-iteration polishes ran one after the other in
+        this process (9.4 + 10.1 s) while the worker waited."""
         planned = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
         key_of = {a[0]: _repeat_key(a) for a in planned}
         first_of: dict[tuple, int] = {}  # each key's first start in this list
         for a in planned:
             first_of.setdefault(key_of[a[0]], a[0])
-        starts = [a for a in planned if key_of[a[0]] not in self.known and first_of[key_of[a[0]]] == a[0]]
-        callback, n0 = self.callback, len(outcomes)
+        left = deque(a for a in planned if key_of[a[0]] not in self.known and first_of[key_of[a[0]]] == a[0])
+        n_left, n0 = len(left), len(outcomes)
+        lock, stopping = threading.Lock(), threading.Event()
+        done_elsewhere: list[_Outcome] = []  # the workers' outcomes
+        failed: list[tuple] = []  # starts whose worker could not run them (they run here)
+        errors: list[BaseException] = []
+        callback = self.callback
         if stage is not None and callback is not None:
             label, lo, hi = stage
 
             def callback(info, report=self.callback):
                 info.stage = label
-                info.search_done = lo + (hi - lo) * min(len(outcomes) - n0, len(starts)) / max(len(starts), 1)
+                finished = len(outcomes) - n0 + len(done_elsewhere)
+                info.search_done = lo + (hi - lo) * min(finished, n_left) / max(n_left, 1)
                 return report(info)
-        pending = {}
-        if self.pool is not None:  # every start is offered to the workers, which take them from the front
-            for a in starts:
-                try:
-                    pending[a[0]] = self.pool.submit(_worker_start, a)
-                except BrokenProcessPool:  # an earlier stage's worker died: the start runs here
-                    pending[a[0]] = None
+        feeders = []
+        for _ in range(self.n_workers - 1 if self.pool is not None else 0):
+            if not left:
+                break
+            # the first start of each worker is taken here, before this process takes any: the split of
+            # the first ones does not depend on when the threads get going
+            feeders.append(threading.Thread(target=self._feed, daemon=True, name="radiopt-start-feeder", args=(
+                self.pool, left.popleft(), left, lock, stopping, done_elsewhere, failed, errors)))
+            feeders[-1].start()
         cancelled = False
-        # This process takes the starts no worker has begun, from the back (a start's result does not
-        # depend on the process that runs it: the loads balance without changing any result).
-        for a in reversed(starts) if pending else starts:
-            future = pending.get(a[0])
-            if pending and not (future is None or future.cancel()):
-                continue  # a worker has it
-            pending.pop(a[0], None)
+        while not errors:
+            with lock:
+                if not left:
+                    break
+                a = left.pop()
             try:
                 outcomes.append(_run_start(self.problem, *a, callback=callback, t_start=self.t_start,
                                            iteration0=self.reported))
@@ -426,21 +445,20 @@ class _Starts:
             self.reported += outcomes[-1].iterations  # the callback's iteration count runs on over stages
             if cancelled:
                 break
-        by_index = {a[0]: a for a in starts}
-        for index, future in pending.items():
-            if cancelled:
-                if future is not None and future.done() and not future.cancelled() and future.exception() is None:
-                    outcomes.append(future.result())
-                continue
-            try:
-                if future is None:
-                    raise BrokenProcessPool()
-                outcomes.append(future.result())
-            except BrokenProcessPool:  # a worker could not start (or died): this start runs here
-                outcomes.append(_run_start(self.problem, *by_index[index]))
-        if cancelled and self.pool is not None:
-            _stop(self.pool)
-            self.pool = None
+        if cancelled or errors:
+            stopping.set()
+            if self.pool is not None:
+                _stop(self.pool)
+                self.pool = None
+        for thread in feeders:
+            thread.join(FEEDER_JOIN_SECONDS if stopping.is_set() else None)
+        if errors:
+            raise errors[0]
+        with lock:
+            outcomes.extend(done_elsewhere)
+        if not cancelled:
+            for a in failed:  # a worker could not start (or died): its start runs here
+                outcomes.append(_run_start(self.problem, *a))
         ran = {o.index for o in outcomes[n0:]}
         self.known.update((key_of[o.index], o) for o in outcomes[n0:])
         for a in planned:
@@ -449,6 +467,33 @@ class _Starts:
                 outcomes.append(replace(earlier, index=a[0], repeat_of=earlier.index, evaluations=0,
                                         gradient_evaluations=0))
         return cancelled
+
+    @staticmethod
+    def _feed(pool, a, left: deque, lock, stopping, done: list, failed: list, errors: list):
+        """One worker's thread (``run``): start ``a`` sent to the pool and waited for, then the next from
+        the front of ``left``, until none is left or the run stops. A broken pool (a worker that could
+        not start, or died) leaves the start to the calling process (``failed``), and the starts left to
+        it; a start that raised in the worker raises there (``errors``)."""
+        while a is not None and not stopping.is_set():
+            try:
+                future = pool.submit(_worker_start, a)
+            except RuntimeError:  # BrokenProcessPool (a RuntimeError), or a pool shut down by a stop
+                if not stopping.is_set():
+                    failed.append(a)
+                return
+            try:
+                outcome = future.result()
+            except (BrokenProcessPool, CancelledError):
+                if not stopping.is_set():
+                    failed.append(a)
+                return
+            except BaseException as exc:
+                if not stopping.is_set():
+                    errors.append(exc)
+                return
+            with lock:
+                done.append(outcome)
+                a = left.popleft() if left else None
 
 
 @contextmanager
