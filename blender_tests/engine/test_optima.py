@@ -3,6 +3,10 @@
 
 import multiprocessing
 import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -427,6 +431,65 @@ def test_a_worker_takes_the_first_start_while_this_process_runs_the_last(two_lam
     for k in range(6):  # what a worker returns is what this process makes of the same start
         alone = _run_start(problem, k, by_index[k].method, points[k], 30, True, 1000.0)
         np.testing.assert_array_equal(alone.x, by_index[k].x)
+
+
+WORKER_SCRIPT = """
+import sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine.optimize import build_problem
+from radioptimization_addon.engine.optimize.multistart import _Starts
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
+from radioptimization_addon.engine.scene import PointLight, Scene
+from radioptimization_addon.engine.spec import parse_sections
+
+if __name__ == "__main__":  # (a spawned worker imports this file too)
+    meshes = shapes.room_walls((3.0, 3.0, 2.5), 0.5)
+    meshes.append(shapes.rectangle("Desk", (1.5, 1.5, 0.75), (0.5, 0, 0), (0, 0.4, 0), 0.6))
+    lamp = PointLight("Lamp", (1.5, 1.5, 2.3), 100.0)
+    model = RadiosityModel(Scene(meshes=meshes, point_lights=[lamp]), Settings(max_element_size=0.5, rays_per_side=16))
+    goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300.0}
+    problem = build_problem(model, parse_sections([{"object": "Lamp", "variable": "power"}],
+                                                  [{"term": "power", "sense": "min"}], [goal]))
+    outcomes = []
+    with _Starts(problem, 2, 1000.0, None, 0.0) as starts:
+        starts.run([(0, "lbfgsb", np.array([0.9]), 30, True), (1, "lbfgsb", np.array([0.2]), 30, True)], outcomes)
+        print(" ".join(str(p.pid) for p in starts.pool._processes.values()), len({o.process for o in outcomes}),
+              flush=True)
+        time.sleep(120)
+"""
+
+
+def _process_gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_worker_ends_when_its_calling_process_is_killed(tmp_path):
+    """A calling process killed without stopping its pool (SIGKILL, a crash, the out-of-memory killer)
+    leaves no worker behind: each worker watches its parent and ends with it."""
+    script = tmp_path / "pooled.py"
+    script.write_text(WORKER_SCRIPT)
+    errors = tmp_path / "stderr.txt"  # (the killed process's resource tracker warns there of its semaphores)
+    with open(errors, "w") as stderr:
+        caller = subprocess.Popen([sys.executable, str(script), str(Path(__file__).resolve().parents[2])],
+                                  stdout=subprocess.PIPE, stderr=stderr, text=True)
+    try:
+        *workers, processes = [int(p) for p in caller.stdout.readline().split()]
+        assert len(workers) == 1 and processes == 2, errors.read_text()  # the worker ran a start
+        assert not _process_gone(workers[0])
+    finally:
+        caller.kill()
+        caller.wait()
+    deadline = time.monotonic() + 20.0
+    while not _process_gone(workers[0]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _process_gone(workers[0])
 
 
 def two_boards(turn=60.0):

@@ -59,8 +59,10 @@ process pool (bpy is not fork-safe; a spawned worker imports only the engine and
 problem: the model's arrays, rebuilding its Embree scene; while the processes fill the cores each
 multiplies on one thread, the same bits as on more: solver.RowBlocks) and in the calling process: each
 worker is handed the next start from the front of the list when its last one ends, and the calling
-process runs, with the callback, the next from the back (``_Starts.run``). Inside the Blender binary (the panel, ``blender -b``) no process is started: spawning
-would start Blender again, so the starts run one after another, with the same result. A
+process runs, with the callback, the next from the back (``_Starts.run``); a worker whose calling process
+is killed ends with it (``_exit_with_parent``). Inside the Blender binary (the panel, ``blender -b``) no
+process is started: spawning would start Blender again, so the starts run one after another, with the
+same result. A
 ``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
 (in method auto's search with its stage and the share of the planned stages done: the first starts,
 then per cycle its hops (their rounds splitting one share) and ``1 + REPOLISH_ROUNDS`` polishes, an
@@ -338,8 +340,20 @@ def _init_worker(path: str):
     global _WORKER_PROBLEM
     # one BLAS thread for the worker's life, as in the calling process's optimize (blas_threads.py)
     one_blas_thread().__enter__()
+    threading.Thread(target=_exit_with_parent, daemon=True, name="radiopt-parent-watch").start()
     with open(path, "rb") as f:
         _WORKER_PROBLEM = pickle.load(f)
+
+
+def _exit_with_parent():
+    """A worker's watch (a daemon thread): when the calling process is gone without stopping the pool
+    (killed, crashed, out of memory), the worker ends too. Without it a worker finished the start it had
+    and then waited for work for ever, holding its copy of the model (measured: a *private* run's worker
+    after its calling process got SIGKILL)."""
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        parent.join()  # returns when the calling process's end of the pipe closes
+        os._exit(1)
 
 
 def _worker_start(args) -> _Outcome:
@@ -355,10 +369,11 @@ def _repeat_key(start: tuple) -> tuple:
 class _Starts:
     """Runs lists of starts: with ``n_workers`` > 1 in a spawn process pool (made once, for every stage)
     besides the calling process, which runs (with the callback) the starts from the end of the list
-    while the workers take them from the front, one at a time (``run``). A start that repeats one run before (the same method, point, iterations
-    and penalty: a turn clipped onto the range's edge that an edge hop also makes, a polish of a design
-    that its last polish left where it was) is not run again: its outcome is the earlier one's under its
-    own index (``repeat_of``), which is what running it would give, bit for bit."""
+    while the workers take them from the front, one at a time (``run``). A start that repeats one run
+    before (the same method, point, iterations and penalty: a turn clipped onto the range's edge that an
+    edge hop also makes, a polish of a design that its last polish left where it was) is not run again:
+    its outcome is the earlier one's under its own index (``repeat_of``), which is what running it would
+    give, bit for bit."""
 
     def __init__(self, problem: BoundProblem, n_workers: int, penalty_weight: float, callback, t_start: float):
         self.problem, self.n_workers, self.penalty_weight = problem, n_workers, penalty_weight
