@@ -400,6 +400,7 @@ def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeyp
         starts.run([(4, "lbfgsb", b.copy(), 30, True), (5, "lbfgsb", b, 20, True)], outcomes)
     # (a scan runs lbfgsb on its power subproblem under its own index too)
     assert sorted(set(ran)) == [0, 1, 3, 5]  # 2 repeats 0 (same stage), 4 repeats 1 (an earlier stage)
+    assert [i for i in ran if i != 3] == [0, 1, 5]  # in one process, in the list's order
     by_index = {o.index: o for o in outcomes}
     assert len(outcomes) == 6 and [by_index[i].repeat_of for i in range(6)] == [None, None, 0, None, 1, None]
     fresh = _run_start(problem, 2, "lbfgsb", a, 30, True, 1000.0)

@@ -412,10 +412,11 @@ class _Starts:
 
         Each worker holds one start at a time: a thread per worker (``_feed``) hands it the first start
         left at the front of the list when its last one ends, while this process takes the last one left
-        at the back. Offered all at once, the pool's queue had marked starts as taken before a worker was
-        free (or this process had taken them back before the queue had): measured on the conference
-        room's *private*, seed 4, a polish round's two 150-iteration polishes ran one after the other in
-        this process (9.4 + 10.1 s) while the worker waited."""
+        at the back (without workers it runs them in the list's order). Offered all at once, the pool
+        had queued starts for a worker that was not free (a queued start cannot be taken back), or this
+        process had taken them back before the pool queued any: measured on the conference room's
+        *private*, seed 4, a polish round's two 150-iteration polishes ran one after the other in this
+        process (9.4 + 10.1 s) while the worker waited."""
         planned = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
         key_of = {a[0]: _repeat_key(a) for a in planned}
         first_of: dict[tuple, int] = {}  # each key's first start in this list
@@ -450,7 +451,7 @@ class _Starts:
             with lock:
                 if not left:
                     break
-                a = left.pop()
+                a = left.pop() if feeders else left.popleft()  # alone: in the list's order
             try:
                 outcomes.append(_run_start(self.problem, *a, callback=callback, t_start=self.t_start,
                                            iteration0=self.reported))
