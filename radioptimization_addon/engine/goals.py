@@ -50,7 +50,7 @@ import numpy as np
 
 from .errors import InputError
 from .objectives import Cotangent, Measures
-from .photometry import LUMINOUS_EFFICACY, y_weights
+from .photometry import LUMINOUS_EFFICACY, illuminance_lx, luminance, y_weights
 from .problem import DesignGoal
 from .targets import check_selection, element_areas
 from .work_planes import plane_sensors
@@ -138,7 +138,7 @@ class BoundGoal:
         q = self.goal.quantity
         i = self.elements
         if self.plane is not None:
-            return LUMINOUS_EFFICACY * (m.points[self.goal.work_plane] @ y_weights())
+            return illuminance_lx(m.points[self.goal.work_plane])
         if q == "brightness":
             return m.field.brightness[i]
         return self._field_values(m.element_radiosity, m.element_irradiance)
@@ -147,8 +147,8 @@ class BoundGoal:
         """q of the elements from the fields (N, 3) B and irradiance: linear in them (not brightness)."""
         i = self.elements
         if self.goal.quantity == "illuminance":
-            return LUMINOUS_EFFICACY * (irradiance[i] @ y_weights())
-        y = radiosity[i] @ y_weights()
+            return illuminance_lx(irradiance[i])
+        y = luminance(radiosity[i])
         return y * (LUMINOUS_EFFICACY / np.pi) if self.goal.quantity == "luminance" else y
 
     def set_scale(self, baseline: float, measures: Measures | None = None):

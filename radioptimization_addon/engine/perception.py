@@ -41,7 +41,7 @@ import numpy as np
 
 from .errors import InputError
 from .meshing import CLASS_EXCLUDED
-from .photometry import LUMINOUS_EFFICACY, y_weights
+from .photometry import LUMINOUS_EFFICACY, luminous_exitance, y_weights
 
 LUMINOUS_EXITANCE_FLOOR = 1e-3  # lm/m², added to M before the logarithm
 LAMBERT_PER_LM_M2 = 1e-4  # L (lambert) = M (lm/m²) / 10⁴
@@ -105,7 +105,7 @@ class Perception:
         """max(M, 0) + M_floor (N,) lm/m² and where M >= 0. Luminous exitance M is clamped at 0: a dark
         element's radiosity can come out of the solver a hair below 0 (an error within the solve's
         tolerance), which the logarithm must not see."""
-        lum = LUMINOUS_EFFICACY * (element_radiosity @ y_weights())
+        lum = luminous_exitance(element_radiosity)
         lit = lum >= 0
         return np.where(lit, lum, 0.0) + self.exitance_floor, lit
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
-from .photometry import LUMINOUS_EFFICACY, y_weights
+from .photometry import illuminance_lx
 from .problem import FACING_DEFAULT_DEG, WorkPlane, preset_goals
 from .sensors import SensorLight, evaluate_sensors
 
@@ -138,7 +138,7 @@ class PlaneSensors:
         return self.light.direct(strengths, units) + self.light.indirect(reflected)
 
     def illuminance(self, irradiance: np.ndarray) -> np.ndarray:
-        return LUMINOUS_EFFICACY * (irradiance @ y_weights())
+        return illuminance_lx(irradiance)
 
     def reflected_cotangent(self, g: np.ndarray) -> np.ndarray:
         """Gᵀ g (na, 3): the sensitivity of Σ g ∘ H to the reflected radiosity R."""
