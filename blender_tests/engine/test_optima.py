@@ -15,7 +15,16 @@ from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
 from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, exponent_swaps, hop_plan, mirror_hops
-from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES, _run_start, _Starts, start_plan
+from radioptimization_addon.engine.optimize.multistart import (
+    DISTINCT,
+    SEARCH_CYCLES,
+    _other_lamps,
+    _Outcome,
+    _run_start,
+    _Starts,
+    lamps_on,
+    start_plan,
+)
 from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
 from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
@@ -690,6 +699,86 @@ def test_a_search_whose_hops_find_nothing_new_polishes_nothing(one_lamp):
     result = optimize(build_problem(one_lamp, design), options=design.optimizer)
     assert result.start_methods == ["lbfgsb", "paper", "scan"] and result.feasible
     assert result.variables[0].value == pytest.approx(300.0 / desk_min_lux_per_watt(one_lamp), rel=5e-3)
+
+
+def test_the_last_stage_picks_the_best_hops_that_light_other_lamps():
+    """Stage 4's picks from the best design's hops: by rank, those whose lamps on differ from the best
+    design's, each distinct from it and from the picks before."""
+    power = np.array([True, True, True, False])  # three lamps' powers and a reflectance
+
+    def outcome(index, z, objective, met=True):
+        return _Outcome(index, "scan", (0, objective) if met else (1, objective), np.array(z), objective, True,
+                        "", [], 0, 0, 0, np.array(z))
+
+    best = outcome(0, [1.0, 0.0, 0.0, 0.5], -10.0)
+    hops = [outcome(1, [1.0, 0.0, 0.0, 0.8], -9.9),  # the best hop, but its lamps are the best design's
+            outcome(2, [0.0, 1.0, 0.0, 0.5], -8.0),  # lamp 2 instead of lamp 1
+            outcome(3, [0.0, 1.0, 0.0, 0.5 + 0.5 * DISTINCT], -7.9),  # hop 2's design again
+            outcome(4, [1.0, 0.0, 0.3, 0.5], -7.0),  # lamps 1 and 3
+            outcome(5, [0.0, 0.0, 1.0, 0.5], -6.0),  # lamp 3
+            outcome(6, [0.0, 0.0, 0.005, 0.1], 5.0, met=False)]  # all off (lamp 3 below SWITCH_OFF), goals missed
+    assert lamps_on(best.z, power) == (True, False, False) and lamps_on(hops[5].z, power) == (False,) * 3
+    assert [o.index for o in _other_lamps(hops, best, power, 2)] == [2, 4]
+    assert [o.index for o in _other_lamps(hops, best, power, 10)] == [2, 4, 5, 6]
+    assert _other_lamps(hops[:1], best, power, 2) == []
+
+
+def test_the_default_ends_with_the_best_designs_hops_and_polishes_those_that_light_other_lamps(
+        two_lamps, monkeypatch):
+    """After the cycles, the best design's hops (those run before are not run again) and stage 4's picks
+    of them polished, again only while they beat the best design by REPOLISH_GAIN; the result is the best start of all.
+    Least power on the two-lamp office: every hop's powers solve back to the Lamp alone, so there is no
+    pick; one is then made by hand, the Corner alone, whose polish reaches the Lamp alone again and,
+    not beating it by that much, is not polished again."""
+    stages, seen = [], {}
+    run = _Starts.run
+
+    def recorded(self, starts, outcomes, stage=None):
+        seen["outcomes"] = outcomes
+        stages.append((stage[0] if stage else None, [(a[1], a[2].copy()) for a in starts]))
+        return run(self, starts, outcomes, stage)
+
+    def picks(hopped, best, power, count):
+        seen.update(before=list(seen["outcomes"]), hopped=hopped, best=best)
+        seen["picked"] = _other_lamps(hopped, best, power, count) + seen.get("extra", [])
+        return seen["picked"]
+
+    monkeypatch.setattr(_Starts, "run", recorded)
+    monkeypatch.setattr(multistart, "_other_lamps", picks)
+    free = [{"object": name, "variable": "power", "min": 0, "max": 100} for name in ("Lamp", "Corner")]
+    design = parse_sections(free, LEAST_POWER, [DESK_GOAL], optimizer={"workers": 1})
+    problem = build_problem(two_lamps, design)
+    lux = illuminance_lx(two_lamps.element_values(two_lamps.solve(np.array([1.0, 0.0])).irradiance))
+    optimum = 300.0 / float(lux[two_lamps.elements.object_mask(["Desk"])].min())  # W of the Lamp alone
+    result = optimize(problem, options=design.optimizer)
+    labels = [label for label, _ in stages]
+    k = labels.index("hops, other lamps")
+    assert all(label.startswith(("first", "hops, cycle", "polish, cycle")) for label in labels[:k])
+    best = seen["best"]
+    assert best is min(seen["before"], key=lambda o: (o.rank, o.index))
+    moves = hop_plan(best.z, problem.variables.names)  # two lamps: no spot to mirror or trade
+    assert len(seen["hopped"]) == len(moves) and all(o.method == "scan" for o in seen["hopped"])
+    earlier = [z0 for _, starts in stages[:k] for method, z0 in starts if method == "scan"]
+    ran = [z0 for _, z0 in stages[k][1]]
+    assert not any(np.array_equal(z, e) for z in ran for e in earlier)  # not run again
+    assert len(ran) + sum(any(np.array_equal(z, e) for e in earlier) for z in moves) == len(moves)
+    power = np.ones(2, dtype=bool)
+    assert lamps_on(best.z, power) == (True, False)
+    assert all(lamps_on(o.z, power) == (True, False) for o in seen["hopped"])
+    assert seen["picked"] == [] and labels[-1] == "hops, other lamps"  # nothing to polish
+    assert result.x[0] == pytest.approx(optimum, rel=5e-3) and result.x[1] <= 1e-3 * optimum
+    # a pick by hand: the Corner alone at a power that meets the goal
+    corner = problem.variables.to_unit(np.array([0.0, 100.0]))
+    seen["extra"] = [_Outcome(0, "scan", (0, 100.0), np.array([0.0, 100.0]), 100.0, True, "", [], 0, 0, 0, corner)]
+    stages.clear()
+    again = optimize(build_problem(two_lamps, design), options=design.optimizer)
+    labels = [label for label, _ in stages]
+    assert labels[-2:] == ["hops, other lamps", "polish, other lamps, round 1"]  # once: it did not overtake
+    np.testing.assert_array_equal(stages[-1][1][0][1], corner)
+    polished = again.start_designs[-1]
+    assert again.start_methods[-1] == "polish" and polished[0] == pytest.approx(optimum, rel=5e-3)
+    assert again.objective == pytest.approx(min(again.start_objectives), rel=1e-9) and again.feasible
+    assert again.objective == pytest.approx(result.objective, rel=1e-4)  # the same optimum
 
 
 def test_a_power_subproblem_is_the_problem_at_a_held_shape():

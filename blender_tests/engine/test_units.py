@@ -8,6 +8,7 @@ import pytest
 
 from radioptimization_addon.engine import light_units, report, shapes
 from radioptimization_addon.engine.optimize import build_problem, optimize
+from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES
 from radioptimization_addon.engine.photometry import luminance
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
@@ -167,11 +168,12 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
     # the bar follows that share after the form factors' (no time estimate: its stages differ in cost)
     assert stages[0] == "first starts" and any(s.startswith("hops, cycle 1, round 1") for s in stages)
 
-    def planned(label):  # (cycle, hops 0 / polish 1, round): the plan's order
+    def planned(label):  # (cycle, hops 0 / polish 1, round): the plan's order, the other lamps' stage last
         if label == "first starts":
             return (0, 0, 0)
-        kind, cycle, round_ = label.split(", ")
-        return (int(cycle.split()[1]), 0 if kind == "hops" else 1, int(round_.split()[1]))
+        kind, cycle, *round_ = label.split(", ")
+        number = SEARCH_CYCLES + 1 if cycle == "other lamps" else int(cycle.split()[1])
+        return (number, 0 if kind == "hops" else 1, int(round_[0].split()[1]) if round_ else 0)
 
     keys = [planned(label) for label in stages]
     assert keys == sorted(keys) and len(set(keys)) >= 2

@@ -11,14 +11,14 @@ goal's scale, so powers of 1000 W and reflectances of 0.5 look alike to the meth
 Multi-start (``start_plan``): ``multi_start`` starts, the first from the scene's values, the others from
 points drawn uniformly in the normalized box with ``numpy.random.default_rng(seed)``.
 
-Method ``auto`` (the default) searches in three stages, each start from a reset problem (no cached
+Method ``auto`` (the default) searches in four stages, each start from a reset problem (no cached
 evaluation, cold warm-starts; the hops' column cache keeps only solves that start cold, the same bits
 in any process), so a start's result does not depend on which process ran it, and a start that
 repeats one run before (the same method, point, iterations and penalty) takes that one's outcome:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
    stiff penalty) from the scene's values, further starts alternating from the random points, each at
-   most ``FIRST_ITERATIONS`` iterations when stages 2 and 3 follow (they find a region; the polish
+   most ``FIRST_ITERATIONS`` iterations when stages 2–4 follow (they find a region; the polish
    refines it). Each start ends at the best point it saw (ranked as below) when that beats where its
    method stopped: lbfgsb's first rounds, whose multipliers are still off, can cross a better design
    than the one they settle in (measured on the conference room's *clear*, seed 3: 0.762 at the end,
@@ -47,10 +47,21 @@ most ``SEARCH_CYCLES`` times in all: a polished design has hops of its own that 
 conference room's *private*, seeds 0, 2, 3: −3.31 → −4.06, −3.95 → −4.56, −3.46 → −4.14; *clear*'s
 spread over seeds 0–4 went from 4.6% to 1.6%).
 
+4. Other lamps: the best design's hops (those its own hop round ran are not run again) whose lamps on
+   (``lamps_on``: the free powers above ``hops.SWITCH_OFF``) are not the best design's, the best
+   ``multi_start`` of them that are distinct polished as in stage 3, and polished again only while the
+   best of them beats the best design by ``REPOLISH_GAIN`` (on the conference room's *clear*, seed 0,
+   three rounds went −1.08, −1.34, −1.36 and never passed its −1.373, at ~10 s a round). Which lamps
+   carry the light is the choice a hop's value tells worst: the hop re-solves the powers with the spots
+   still aimed for the old lamps. Measured on ``scripts/bench_optimize.py``'s office at seed 0: the
+   cycles kept lamp 3 at 300 W (−60.54); lamp 7 instead was a hop at −58.90 that no cycle polished,
+   and polished it reached −63.65, −63.70. Run last, it cannot change the path the stages before took,
+   so the result is never worse than theirs.
+
 The best is kept by one deterministic rule: first the starts whose goals are all satisfied, lowest
 objective; else the least violation; ties to the lower start index. The result names the winning start
 (``best_start``; ``best_method`` says which start a hop or polish went on from). Problems with work
-planes or no free power skip stages 2 and 3 (a power subproblem's work-plane points would see the
+planes or no free power skip stages 2–4 (a power subproblem's work-plane points would see the
 scene's spot shapes).
 
 Processes: with ``workers`` > 1 (default: all cores) and a plain Python interpreter (``sys.executable``
@@ -96,7 +107,7 @@ from ..raycast import default_threads
 from ..results import GoalResult, LightSetting, VariableResult
 from ..variables import LightingState
 from .evaluation import BoundProblem
-from .hops import exponent_swaps, hop_plan, mirror_hops
+from .hops import SWITCH_OFF, exponent_swaps, hop_plan, mirror_hops
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
@@ -203,7 +214,7 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
 # among its rounds) and polishes, each an equal share of the bar (a stage that is not needed is skipped,
 # so the bar jumps ahead).
 _CYCLE_STEPS = 1 + 1 + REPOLISH_ROUNDS
-_PLAN_STEPS = 1 + SEARCH_CYCLES * _CYCLE_STEPS
+_PLAN_STEPS = 1 + (SEARCH_CYCLES + 1) * _CYCLE_STEPS  # the cycles, then the other lamps' (stage 4)
 
 
 def _plan_step(label: str, step: float, width: float = 1.0) -> tuple[str, float, float]:
@@ -232,6 +243,19 @@ def _distinct_best(outcomes: list[_Outcome], count: int, taken: list[np.ndarray]
             picked.append(o)
             zs.append(o.z)
     return picked
+
+
+def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
+    """Which free powers of a design (normalized ``z``, ``power`` the mask of its power variables) are on:
+    above ``hops.SWITCH_OFF`` of their range."""
+    return tuple(z[power] > SWITCH_OFF)
+
+
+def _other_lamps(hopped: list[_Outcome], best: _Outcome, power: np.ndarray, count: int) -> list[_Outcome]:
+    """Stage 4's picks: up to ``count`` of the best design's hops whose lamps on (``lamps_on``) are not
+    the best design's, by rank and distinct (``_distinct_best``) from it and from each other."""
+    own = lamps_on(best.z, power)
+    return _distinct_best([o for o in hopped if lamps_on(o.z, power) != own], count, [best.z])
 
 
 def processes_available() -> bool:
@@ -382,6 +406,11 @@ class _Starts:
         self.problem_file: str | None = None
         self.reported = 0  # iterations the callback was told of
         self.known: dict[tuple, _Outcome] = {}  # outcomes by _repeat_key
+
+    def earlier(self, method: str, z0: np.ndarray, max_iterations: int) -> _Outcome | None:
+        """The outcome of a start (ending at its best point) that ran before with this method, point and
+        iterations, if one did."""
+        return self.known.get(_repeat_key((None, method, z0, max_iterations, True, self.penalty_weight)))
 
     def __enter__(self):
         if self.n_workers > 1:
@@ -561,6 +590,28 @@ def optimize(
     origin: dict[int, int] = {}  # a start of a later stage: the start whose design it went on from
     with (_one_thread_each(problem, n_workers),
           _Starts(problem, n_workers, penalty_weight, callback, t_start) as starts):
+
+        def polish_rounds(picked: list[_Outcome], label: str, step: int, overtake: tuple | None = None) -> bool:
+            """Stage 3 (and 4's): ``picked`` polished, and again while the best of them gains more than
+            REPOLISH_GAIN (at most REPOLISH_ROUNDS times) and, with ``overtake`` (a rank), beats that by
+            as much, from plan step ``step``. Cancelled?"""
+            for round_index in range(1 + REPOLISH_ROUNDS):
+                if not picked:
+                    break
+                stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
+                         for j, o in enumerate(picked)]
+                origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
+                if starts.run(stage, outcomes, _plan_step(f"polish, {label}, round {round_index + 1}",
+                                                          step + round_index)):
+                    return True
+                before = min(o.rank for o in picked)
+                picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
+                if round_index and not _gains(min(o.rank for o in picked), before, REPOLISH_GAIN):
+                    break
+                if overtake is not None and not _gains(min(o.rank for o in picked), overtake, REPOLISH_GAIN):
+                    break
+            return False
+
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes, _plan_step("first starts", 0) if hops else None)
@@ -586,22 +637,24 @@ def optimize(
                     break
                 best = won
             picked = [] if cancelled else _distinct_best(outcomes[n_before:], options.multi_start, [base.z])
-            for round_index in range(1 + REPOLISH_ROUNDS):
-                if cancelled or not picked:
-                    break
-                stage = [(len(outcomes) + j, "polish", o.z, min(options.max_iterations, POLISH_ITERATIONS), True)
-                         for j, o in enumerate(picked)]
-                origin.update({a[0]: o.index for a, o in zip(stage, picked, strict=True)})
-                step = _plan_step(f"polish, cycle {cycle + 1}, round {round_index + 1}",
-                                  1 + cycle * _CYCLE_STEPS + 1 + round_index)
-                cancelled = starts.run(stage, outcomes, step)
-                before = min(o.rank for o in picked)
-                picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
-                after = min(o.rank for o in picked)
-                if round_index and not _gains(after, before, REPOLISH_GAIN):
-                    break
+            if not cancelled:
+                cancelled = polish_rounds(picked, f"cycle {cycle + 1}", 1 + cycle * _CYCLE_STEPS + 1)
             if not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
                 break
+        if hops and not cancelled:
+            # Stage 4: the best design's hops that light other lamps (most run already, in its hop round),
+            # the best of them polished as the cycles polish theirs.
+            best = min(outcomes, key=lambda o: (o.rank, o.index))
+            moves = hop_plan(best.z, v.names) + mirror_hops(problem, best.z) + exponent_swaps(problem, best.z)
+            fresh = [z for z in moves if starts.earlier("scan", z, options.max_iterations) is None]
+            stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True) for j, z in enumerate(fresh)]
+            origin.update({a[0]: best.index for a in stage})
+            step = 1 + SEARCH_CYCLES * _CYCLE_STEPS
+            cancelled = starts.run(stage, outcomes, _plan_step("hops, other lamps", step))
+            if not cancelled:
+                hopped = [starts.earlier("scan", z, options.max_iterations) for z in moves]
+                cancelled = polish_rounds(_other_lamps(hopped, best, power, options.multi_start), "other lamps",
+                                          step + 1, overtake=best.rank)
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)
