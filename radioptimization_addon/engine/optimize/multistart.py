@@ -77,7 +77,7 @@ same result. A
 ``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
 (in method auto's search with its stage and the share of the planned stages done: the first starts,
 then per cycle its hops (their rounds splitting one share) and ``1 + REPOLISH_ROUNDS`` polishes, an
-equal share each);
+equal share each, then stage 4's hops and polishes as one more cycle);
 returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
 and the best of the finished starts and the point reached so far is returned. Everything is
 deterministic for a seed, whatever the number of workers and of cores.
@@ -211,8 +211,8 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
 
 
 # Method auto's plan for progress reports: the first starts, then per cycle its hops (one share, split
-# among its rounds) and polishes, each an equal share of the bar (a stage that is not needed is skipped,
-# so the bar jumps ahead).
+# among its rounds) and polishes, each an equal share of the bar, then stage 4's as one more cycle (a
+# stage that is not needed is skipped, so the bar jumps ahead).
 _CYCLE_STEPS = 1 + 1 + REPOLISH_ROUNDS
 _PLAN_STEPS = 1 + (SEARCH_CYCLES + 1) * _CYCLE_STEPS  # the cycles, then the other lamps' (stage 4)
 
