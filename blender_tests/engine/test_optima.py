@@ -14,7 +14,7 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
-from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, exponent_swaps, hop_plan, mirror_hops
+from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, exponent_swaps, hop_plan, lamps_on, mirror_hops
 from radioptimization_addon.engine.optimize.multistart import (
     DISTINCT,
     SEARCH_CYCLES,
@@ -22,7 +22,6 @@ from radioptimization_addon.engine.optimize.multistart import (
     _Outcome,
     _run_start,
     _Starts,
-    lamps_on,
     start_plan,
 )
 from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
@@ -62,9 +61,10 @@ def two_lamps():
     return RadiosityModel(office(lamps), SETTINGS)
 
 
-def desk_min_lux_per_watt(model):
-    """Illuminance is linear in the lamp's power: the exact optimum is K / (min lux per W)."""
-    sol = model.solve(np.ones(len(model.sources)))
+def desk_min_lux_per_watt(model, strengths=None):
+    """Illuminance is linear in the lamp's power: the exact optimum is K / (min lux per W), the sources at
+    ``strengths`` (default: all at 1)."""
+    sol = model.solve(np.ones(len(model.sources)) if strengths is None else np.asarray(strengths, dtype=float))
     lux = illuminance_lx(model.element_values(sol.irradiance))
     return float(lux[model.elements.object_mask(["Desk"])].min())
 
@@ -682,8 +682,7 @@ def test_a_polish_starts_its_penalty_high_and_keeps_a_met_goal():
     run = Run(problem, "polish", 10, None, 1000.0, 0.0)
     assert run.method == "lbfgsb" and run.penalty_start == POLISH_PENALTY_START
     assert Run(problem, "lbfgsb", 10, None, 1000.0, 0.0).penalty_start < POLISH_PENALTY_START
-    lux = illuminance_lx(model.element_values(model.solve(np.array([1.0, 0.0])).irradiance))
-    optimum = 300.0 / float(lux[model.elements.object_mask(["Desk"])].min())  # W of the desk lamp alone
+    optimum = 300.0 / desk_min_lux_per_watt(model, [1.0, 0.0])  # W of the desk lamp alone
     z0 = problem.variables.to_unit(np.array([2.0 * optimum, 0.5 * optimum]))
     assert problem.evaluate(problem.variables.from_unit(z0)).goals_met
     o = _run_start(problem, 0, "polish", z0, 150, True, 1000.0)
@@ -748,8 +747,7 @@ def test_the_default_ends_with_the_best_designs_hops_and_polishes_those_that_lig
     free = [{"object": name, "variable": "power", "min": 0, "max": 100} for name in ("Lamp", "Corner")]
     design = parse_sections(free, LEAST_POWER, [DESK_GOAL], optimizer={"workers": 1})
     problem = build_problem(two_lamps, design)
-    lux = illuminance_lx(two_lamps.element_values(two_lamps.solve(np.array([1.0, 0.0])).irradiance))
-    optimum = 300.0 / float(lux[two_lamps.elements.object_mask(["Desk"])].min())  # W of the Lamp alone
+    optimum = 300.0 / desk_min_lux_per_watt(two_lamps, [1.0, 0.0])  # W of the Lamp alone
     result = optimize(problem, options=design.optimizer)
     labels = [label for label, _ in stages]
     k = labels.index("hops, other lamps")

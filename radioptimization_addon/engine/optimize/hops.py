@@ -37,6 +37,17 @@ SWITCH_OFF = 0.01
 EXPONENT_STEP = 0.15
 
 
+def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
+    """Which free powers of a design (normalized ``z``, ``power`` the mask of its power variables) are on:
+    above ``SWITCH_OFF`` of their range, as ``hop_plan`` switches them."""
+    return tuple(z[power] > SWITCH_OFF)
+
+
+def all_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Every hop from a design, in this order: ``hop_plan``'s, ``mirror_hops``', ``exponent_swaps``'."""
+    return hop_plan(z_best, problem.variables.names) + mirror_hops(problem, z_best) + exponent_swaps(problem, z_best)
+
+
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
     """The hops from a design (module docstring): every free spot direction turned by each of ``AIMS``
     ((u, v) of variables.py's direction map, one spot at a time) and sent to each edge of its range

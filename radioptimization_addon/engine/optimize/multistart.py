@@ -48,7 +48,7 @@ conference room's *private*, seeds 0, 2, 3: −3.31 → −4.06, −3.95 → −
 spread over seeds 0–4 went from 4.6% to 1.6%).
 
 4. Other lamps: the best design's hops (those its own hop round ran are not run again) whose lamps on
-   (``lamps_on``: the free powers above ``hops.SWITCH_OFF``) are not the best design's, the best
+   (``hops.lamps_on``: the free powers above ``hops.SWITCH_OFF``) are not the best design's, the best
    ``multi_start`` of them that are distinct polished as in stage 3, and polished again only while the
    best of them beats the best design by ``REPOLISH_GAIN`` (on the conference room's *clear*, seed 0,
    three rounds went −1.08, −1.34, −1.36 and never passed its −1.373, at ~10 s a round). Which lamps
@@ -107,7 +107,7 @@ from ..raycast import default_threads
 from ..results import GoalResult, LightSetting, VariableResult
 from ..variables import LightingState
 from .evaluation import BoundProblem
-from .hops import SWITCH_OFF, exponent_swaps, hop_plan, mirror_hops
+from .hops import all_hops, lamps_on
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
@@ -245,14 +245,8 @@ def _distinct_best(outcomes: list[_Outcome], count: int, taken: list[np.ndarray]
     return picked
 
 
-def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
-    """Which free powers of a design (normalized ``z``, ``power`` the mask of its power variables) are on:
-    above ``hops.SWITCH_OFF`` of their range."""
-    return tuple(z[power] > SWITCH_OFF)
-
-
 def _other_lamps(hopped: list[_Outcome], best: _Outcome, power: np.ndarray, count: int) -> list[_Outcome]:
-    """Stage 4's picks: up to ``count`` of the best design's hops whose lamps on (``lamps_on``) are not
+    """Stage 4's picks: up to ``count`` of the best design's hops whose lamps on (``hops.lamps_on``) are not
     the best design's, by rank and distinct (``_distinct_best``) from it and from each other."""
     own = lamps_on(best.z, power)
     return _distinct_best([o for o in hopped if lamps_on(o.z, power) != own], count, [best.z])
@@ -606,9 +600,10 @@ def optimize(
                     return True
                 before = min(o.rank for o in picked)
                 picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
-                if round_index and not _gains(min(o.rank for o in picked), before, REPOLISH_GAIN):
+                after = min(o.rank for o in picked)
+                if round_index and not _gains(after, before, REPOLISH_GAIN):
                     break
-                if overtake is not None and not _gains(min(o.rank for o in picked), overtake, REPOLISH_GAIN):
+                if overtake is not None and not _gains(after, overtake, REPOLISH_GAIN):
                     break
             return False
 
@@ -626,8 +621,7 @@ def optimize(
             n_before = len(outcomes)
             for hop_round in range(HOP_ROUNDS):
                 stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
-                         for j, z in enumerate(hop_plan(best.z, v.names) + mirror_hops(problem, best.z)
-                                                     + exponent_swaps(problem, best.z))]
+                         for j, z in enumerate(all_hops(problem, best.z))]
                 origin.update({a[0]: best.index for a in stage})
                 step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
                                   1 + cycle * _CYCLE_STEPS + hop_round / HOP_ROUNDS, 1 / HOP_ROUNDS)
@@ -645,7 +639,7 @@ def optimize(
             # Stage 4: the best design's hops that light other lamps (most run already, in its hop round),
             # the best of them polished as the cycles polish theirs.
             best = min(outcomes, key=lambda o: (o.rank, o.index))
-            moves = hop_plan(best.z, v.names) + mirror_hops(problem, best.z) + exponent_swaps(problem, best.z)
+            moves = all_hops(problem, best.z)
             fresh = [z for z in moves if starts.earlier("scan", z, options.max_iterations) is None]
             stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True) for j, z in enumerate(fresh)]
             origin.update({a[0]: best.index for a in stage})
