@@ -162,6 +162,24 @@ def test_threaded_products_are_bit_identical_to_one_product(threads):
     np.testing.assert_array_equal(blocks @ X, F @ X)
 
 
+@pytest.mark.parametrize("columns", [1, 2, 3, 5, 6, 9])
+def test_products_column_by_column_are_bit_identical_to_scipys_multi_vector_product(columns):
+    """sparse_product multiplies 2–COLUMNWISE_MAX_COLUMNS columns one by one: the same sums in the same
+    order as scipy's multi-vector kernel, so the same bits, for CSR and (transpose_rows') CSC; a float32
+    matrix (a huge model's F) takes scipy's own product."""
+    from radioptimization_addon.engine.solver import COLUMNWISE_MAX_COLUMNS, RowBlocks, sparse_product
+
+    F = _random_transport_matrix()
+    X = np.random.default_rng(columns).random((F.shape[0], columns)) - 0.3
+    for A in (F, F.T, F.astype(np.float32)):
+        product = sparse_product(A, X)
+        assert product.shape == (F.shape[0], columns) and product.dtype == np.float64
+        np.testing.assert_array_equal(product, A @ X)
+    np.testing.assert_array_equal(RowBlocks(F, 2) @ X, F @ X)
+    np.testing.assert_array_equal(sparse_product(F, X[:, 0]), F @ X[:, 0])
+    assert COLUMNWISE_MAX_COLUMNS >= 3  # the three colour channels of a solve go column by column
+
+
 def test_solves_meet_their_tolerance_and_do_not_depend_on_threads():
     from radioptimization_addon.engine.solver import Transport
 

@@ -67,6 +67,22 @@ GMRES_CHUNK_ROWS = 16_384
 GMRES_CHUNKS = 4
 
 
+# A product with at most this many columns runs column by column (each column scipy's one-vector kernel).
+# The multi-vector kernel adds the same products in the same order, so the bits are the same, but it
+# costs ~1.3 ms for 2–5 columns on the conference room's F (589k non-zeros), where one column costs
+# ~0.3 ms (3 columns: 1.33 against 0.98 ms; 2: 1.45 against 0.6 ms). From 6 columns on (the hops'
+# lockstep solves of several sources) the multi-vector kernel is faster.
+COLUMNWISE_MAX_COLUMNS = 5
+
+
+def sparse_product(A, x: np.ndarray) -> np.ndarray:
+    """A @ x for a scipy sparse ``A`` and a 1-D or 2-D ``x``. When x has 2–``COLUMNWISE_MAX_COLUMNS``
+    columns and A's dtype, the columns are multiplied one by one (the same bits, faster)."""
+    if x.ndim == 2 and 1 < x.shape[1] <= COLUMNWISE_MAX_COLUMNS and A.dtype == x.dtype:
+        return np.stack([A @ column for column in np.ascontiguousarray(x.T)], axis=1)
+    return np.asarray(A @ x)
+
+
 def _row_block(A: sp.csr_matrix, a: int, b: int, dtype=None) -> sp.csr_matrix:
     """Rows a:b of CSR ``A`` on views of its column indices (scipy's row slicing copies and checks them:
     ~1 s for the blocks of 8 M non-zeros), the values converted to ``dtype`` (None: a view too)."""
@@ -96,8 +112,8 @@ class RowBlocks:
 
     def __matmul__(self, x: np.ndarray) -> np.ndarray:
         if len(self.blocks) == 1:
-            return np.asarray(self.blocks[0] @ x)
-        return np.concatenate(pool_map(self.pool, lambda block: block @ x, self.blocks))
+            return sparse_product(self.blocks[0], x)
+        return np.concatenate(pool_map(self.pool, lambda block: sparse_product(block, x), self.blocks))
 
     def set_threads(self, threads: int) -> int:
         """Multiply the blocks in ``threads`` threads from now on (1: in the calling thread); the blocks,
@@ -115,7 +131,7 @@ class RowBlocks:
         matrix, so the sums run in row order whatever the blocks (the same bits with any thread count).
         The rows' matrix is kept for the last few sets of rows (an optimizer's goals read the same rows at
         every gradient; taking them out of the blocks was most of the product)."""
-        return np.asarray(self._rows_matrix(np.asarray(rows)).T @ x[rows])
+        return sparse_product(self._rows_matrix(np.asarray(rows)).T, x[rows])
 
     def _rows_matrix(self, rows: np.ndarray) -> sp.csr_matrix:
         """Rows ``rows`` (sorted) of A, taken from the blocks that hold them."""
