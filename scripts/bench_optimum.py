@@ -13,7 +13,8 @@ starts on the same model, mixing methods (lbfgsb, paper, slsqp in turn, each fro
 from random points; each start keeping the best point it crossed, no hops), its best feasible design
 kept. Prints per line: study, seed, elements, the default's objective and time, the search's best
 objective and the start that found it, the gap (default − best) / |best|, whether the default meets every
-goal (within 1%), its power and the luminance ratio of the room's surfaces. Then, per study, the spread
+goal (within 1%), its power and the luminance ratio of the room's surfaces, and on a second line the
+default's cost per method (starts, iterations, evaluations). Then, per study, the spread
 of the default's objective across seeds. Targets (issue 15): gap ≤ 2%, conference default ≤ 40 s on 2
 cores, spread ≤ 1%.
 
@@ -105,6 +106,20 @@ def search(problem, design, starts: int, seed: int, workers):
     options = replace(design.optimizer, method="auto", multi_start=len(plan), workers=workers)
     r = optimize(problem, options=options, seed=seed, plan=plan)
     return r, r.kept_start
+
+
+def start_cost(result) -> dict[str, dict[str, int]]:
+    """Per method of the default's starts (lbfgsb, paper, scan: the hops, polish): how many ran, their
+    iterations and their evaluations (repeats of an earlier start count as none). A polish's evaluations per
+    iteration say how much its line searches spend (README, *Where the polish's time goes*)."""
+    cost: dict[str, dict[str, int]] = {}
+    for method, iterations, evaluations in zip(result.start_methods, result.start_iterations,
+                                               result.start_evaluations, strict=True):
+        c = cost.setdefault(method, {"starts": 0, "iterations": 0, "evaluations": 0})
+        c["starts"] += 1 if evaluations else 0
+        c["iterations"] += iterations
+        c["evaluations"] += evaluations
+    return cost
 
 
 def luminance_ratio(model, result) -> float:
@@ -226,6 +241,11 @@ def main() -> int:
                   f"({row['winner']}) {seconds:6.1f} s (set-up {row['setup_seconds']:.1f} s)  {gap}  "
                   f"goals met {row['feasible']}  "
                   f"power {row['power_W']:.2f} W  ratio {row['ratio']:.1f}", flush=True)
+            row["cost"] = start_cost(default)
+            print(f"{name:12s} seed {seed} cost: " + "; ".join(
+                f"{m} {c['starts']} starts, {c['iterations']} iterations, {c['evaluations']} evaluations"
+                + (f" ({c['evaluations'] / c['iterations']:.2f} per iteration)" if c["iterations"] else "")
+                for m, c in row["cost"].items()), flush=True)
         values = [r["default"] for r in rows if r["study"] == name]
         if len(values) > 1:
             spread = (max(values) - min(values)) / max(abs(np.mean(values)), 1e-12)

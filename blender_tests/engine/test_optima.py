@@ -379,6 +379,13 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
     assert one.objective == pytest.approx(min(one.start_objectives), rel=1e-9, abs=1e-12)
     assert one.start_objectives[one.best_start] == min(one.start_objectives)
     assert one.best_method.startswith(one.start_methods[one.best_start]) and one.kept_start in one.reason
+    # each start's iterations and evaluations (a repeat of an earlier start ran none), as the totals count
+    assert one.start_iterations == two.start_iterations and one.start_evaluations == two.start_evaluations
+    assert len(one.start_iterations) == len(one.start_evaluations) == one.starts
+    assert sum(one.start_iterations) == one.total_iterations and sum(one.start_evaluations) == one.evaluations
+    # every iteration of a method's own start evaluates at least once, after the start point's evaluation
+    assert all(e >= i + 1 for m, i, e in zip(one.start_methods, one.start_iterations, one.start_evaluations,
+                                             strict=True) if m != "scan")
     # an explicit plan (the benchmark's mixed search) runs exactly those starts, without hops: the same
     # plan as the default's first stage gives its starts bit for bit, in the same pool
     problem = build_problem(two_lamps, design)

@@ -174,6 +174,9 @@ class OptimizationResult:
     start_methods: list[str] = field(default_factory=list)  # the method of every start run
     start_objectives: list[float] = field(default_factory=list)  # each finished start's objective
     start_designs: list[np.ndarray] = field(default_factory=list)  # ... and its design x
+    # ... and its iterations and evaluations (both 0 for a start that repeats an earlier one: not run)
+    start_iterations: list[int] = field(default_factory=list)
+    start_evaluations: list[int] = field(default_factory=list)
     workers: int = 1  # processes that ran starts (1: all in the calling process)
 
     @property
@@ -702,5 +705,7 @@ def optimize(
         start_methods=[o.method for o in outcomes],
         start_objectives=[o.objective for o in outcomes],
         start_designs=[o.x for o in outcomes],
+        start_iterations=[0 if o.repeat_of is not None else o.iterations for o in outcomes],
+        start_evaluations=[o.evaluations for o in outcomes],
         workers=n_workers,
     )
