@@ -48,6 +48,7 @@ import numpy as np  # noqa: E402
 
 from radioptimization_addon.engine.optimize import optimize  # noqa: E402
 from radioptimization_addon.engine.optimize.multistart import POLISH_ITERATIONS, REPOLISH_ROUNDS  # noqa: E402
+from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 from radioptimization_addon.engine.problem import OptimizerOptions  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections, parse_spec  # noqa: E402
 from radioptimization_addon.engine.study import StudyDriver  # noqa: E402
@@ -123,7 +124,7 @@ def start_cost(result) -> dict[str, dict[str, int]]:
 
 
 def luminance_ratio(model, result) -> float:
-    lum = model.element_values(result.solution.radiosity) @ np.array([0.2126, 0.7152, 0.0722])
+    lum = luminance(model.element_values(result.solution.radiosity))
     ok = (model.primary >= 0) & ~np.any(model.elements.emission > 0, axis=1)
     a = model.elements.area[ok]
     return float(lum[ok].max() / (a @ lum[ok] / a.sum()))
