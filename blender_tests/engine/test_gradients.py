@@ -267,12 +267,16 @@ def test_target_goal_gradient(model, target, stat):
         raise errors[0]
 
 
-@pytest.mark.parametrize("stat", ["min", "uniformity"])
+ELEMENTWISE = {"min": (">=", 300.0), "uniformity": (">=", 0.6), "ratio": ("<=", 2.0)}
+
+
+@pytest.mark.parametrize("stat", ELEMENTWISE)
 @pytest.mark.parametrize("target", ["material", "work_plane"])
 def test_target_elementwise_gradient(model, target, stat):
-    """The per-value form (q_i ≥ K, q_i ≥ U·avg) constrained methods use, as a linear map of the values."""
-    goal = {**TARGETS[target], "quantity": "illuminance", "stat": stat, "op": ">=",
-            "value": 0.6 if stat == "uniformity" else 300.0}
+    """The per-value form (q_i ≥ K, q_i ≥ U·avg, q_i ≤ K·avg) constrained methods use, as a linear map of
+    the values."""
+    op, value = ELEMENTWISE[stat]
+    goal = {**TARGETS[target], "quantity": "illuminance", "stat": stat, "op": op, "value": value}
     problem = problem_of(model, FREE, [{"term": "power"}], [goal])
     assert problem.goals[0].elementwise
     x = interior_point(problem, seed=6)
@@ -280,6 +284,53 @@ def test_target_elementwise_gradient(model, target, stat):
     coefs = {0: np.random.default_rng(2).uniform(0, 1, problem.goals[0].count)}
     g = problem.gradient(ev, 0.3, None, element_coefs=coefs)
     assert_gradient(g, central_differences(problem, x, lambda e: problem.scalar(e, 0.3, None, coefs)))
+
+
+def test_a_ratio_goal_per_element_is_every_value_at_most_k_times_the_average(model):
+    """``ratio <= K`` element by element: c_i = (q_i − K·avg)/(K·avg₀), so its largest row is ≤ 0 exactly
+    when the exact ratio max/avg is ≤ K, and it is (ratio − K)/K · avg/avg₀."""
+    goal = {"objects": ["Desk", "Floor"], "quantity": "luminance", "stat": "ratio", "op": "<=", "value": 1.5}
+    problem = problem_of(model, FREE, [{"term": "power"}], [goal])
+    g = problem.goals[0]
+    for seed in (1, 2):
+        ev = problem.evaluate(interior_point(problem, seed=seed))
+        q = g.element_values(ev.measures)
+        avg = float(g.area_weight @ q)
+        ratio = ev.goal_exact[0]
+        assert ratio == pytest.approx(q.max() / avg, rel=1e-12)
+        assert g.element_constraints(ev.measures).max() == pytest.approx(
+            (ratio - 1.5) / 1.5 * avg / g.value_scale, rel=1e-9)
+
+
+def test_sensitivities_are_the_adjoint_gradients_of_the_objective_and_every_row(model, count_calls):
+    """sqp's first-order model: forward differences solved as delta systems, all variables in one
+    lockstep solve, agree with the adjoint gradients of the objective, of an elementwise goal's rows and
+    of a smooth goal's residual (at the model's tolerance: forward differences of step 1e-6)."""
+    goals = [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 300.0},
+             {"objects": ["Floor"], "quantity": "brightness", "stat": "avg", "op": "=", "value": 1.0}]
+    problem = problem_of(model, FREE, [{"term": "clear", "sense": "max"}, {"term": "power"}], goals)
+    v = problem.variables
+    x = interior_point(problem, seed=9)
+    ev = problem.evaluate(x)
+    calls = count_calls(model.transport, "solve")
+    gradient, jacobian, dr = problem.sensitivities(ev)
+    assert len(calls) == 1 and dr.shape == (model.n_active, 3 * v.size)
+    scale = v.unit_scale(v.to_unit(x))
+    assert_gradient(gradient, problem.gradient(ev) * scale, rtol=2e-3)
+    rows = problem.constraint_rows(ev)
+    n_desk = problem.goals[0].count
+    assert len(rows) == n_desk + 2 and jacobian.shape == (len(rows), v.size)
+    np.testing.assert_allclose(rows[:n_desk], problem.goals[0].element_constraints(ev.measures))
+    for i in (0, int(np.argmax(rows[:n_desk])), n_desk - 1):
+        one = np.zeros(n_desk)
+        one[i] = 1.0
+        assert_gradient(jacobian[i], problem.gradient(ev, 0.0, None, element_coefs={0: one}) * scale, rtol=2e-3)
+    h = problem.gradient(ev, 0.0, np.array([0.0, 1.0 / problem.goals[1].scale])) * scale
+    assert_gradient(jacobian[n_desk], h, rtol=2e-3)  # the equality goal: h, and −h
+    np.testing.assert_array_equal(jacobian[n_desk + 1], -jacobian[n_desk])
+    # warm-started from the last ΔR (the next iterate's call), the same model within the solve's tolerance
+    again, jac_again, _ = problem.sensitivities(ev, 1e-3, dr)
+    assert_gradient(again, gradient, rtol=2e-3)
 
 
 def test_power_only_work_plane_gradient_through_influence_factors(model):

@@ -24,7 +24,6 @@ from radioptimization_addon.engine.optimize.multistart import (
     _Starts,
     start_plan,
 )
-from radioptimization_addon.engine.optimize.penalty import POLISH_PENALTY_START
 from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
@@ -70,7 +69,7 @@ def desk_min_lux_per_watt(model, strengths=None):
 
 
 @pytest.mark.parametrize(
-    "method,tolerance", [("lbfgsb", 0.001), ("slsqp", 0.01), ("trust-constr", 0.01), ("paper", 0.02)]
+    "method,tolerance", [("lbfgsb", 0.001), ("slsqp", 0.01), ("trust-constr", 0.01), ("paper", 0.02), ("sqp", 0.002)]
 )
 def test_least_power_meets_the_minimum_illuminance_with_equality(one_lamp, method, tolerance):
     problem = problem_of(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER, [DESK_GOAL])
@@ -84,7 +83,7 @@ def test_least_power_meets_the_minimum_illuminance_with_equality(one_lamp, metho
         assert achieved >= 297.0 and result.goals[0].satisfied and result.feasible
 
 
-@pytest.mark.parametrize("method", ["lbfgsb", "slsqp", "paper"])
+@pytest.mark.parametrize("method", ["lbfgsb", "slsqp", "paper", "sqp"])
 def test_the_better_placed_lamp_is_powered(two_lamps, method):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     result = optimize(problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL]), method=method)
@@ -96,7 +95,7 @@ def test_the_better_placed_lamp_is_powered(two_lamps, method):
     assert result.goals[0].achieved >= 300.0 * (0.98 if method == "paper" else 0.997)
 
 
-@pytest.mark.parametrize("method", ["lbfgsb", "slsqp"])
+@pytest.mark.parametrize("method", ["lbfgsb", "slsqp", "sqp"])
 def test_a_reflectance_that_only_raises_brightness_ends_at_its_upper_bound(method):
     scene = office([PointLight("Lamp", (1.5, 1.5, 2.3), 60.0)])
     scene.mesh("North Wall").reflectance[:] = (0.8, 0.4, 0.2)
@@ -115,11 +114,11 @@ def test_a_reflectance_that_only_raises_brightness_ends_at_its_upper_bound(metho
     assert result.terms["brightness"] > result.baseline_terms["brightness"]
 
 
-@pytest.mark.parametrize("method,above", [("slsqp", 0.002), ("trust-constr", 0.01)])
+@pytest.mark.parametrize("method,above", [("slsqp", 0.002), ("trust-constr", 0.01), ("sqp", 0.002)])
 def test_constrained_methods_meet_a_minimum_element_by_element(one_lamp, method, above):
     """``min >= K`` is imposed on every element (an exact active set, constrained.py), not through a
     soft minimum: the least power is K / (min lux per W) of the darkest desk element (trust-constr, an
-    interior point method, stops a little inside: within 1%)."""
+    interior point method, stops a little inside: within 1%; sqp models every element, sqp.py)."""
     problem = problem_of(one_lamp, [{"object": "Lamp", "variable": "power"}], LEAST_POWER, [DESK_GOAL])
     result = optimize(problem, method=method)
     lux = illuminance_lx(one_lamp.element_values(result.solution.irradiance))
@@ -131,21 +130,22 @@ def test_constrained_methods_meet_a_minimum_element_by_element(one_lamp, method,
 
 def test_slsqp_keeps_a_wall_cap_on_every_element(two_lamps):
     """A cap (``max <=``) on a group whose brightest elements meet it one by one, a reflectance free as
-    well (the active set's rows are adjoint gradients then): SLSQP ends where L-BFGS-B's element-wise
-    augmented Lagrangian ends."""
+    well (the active set's rows are adjoint gradients then, sqp's forward differences of every element):
+    SLSQP and SQP end where L-BFGS-B's element-wise augmented Lagrangian ends."""
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"},
             {"object": "Desk", "variable": "reflectance", "max": 0.9}]
     cap = {"objects": ["North Wall", "West Wall"], "quantity": "illuminance", "stat": "max", "op": "<=",
            "value": 450.0}
     results = {}
-    for method in ("slsqp", "lbfgsb"):
+    for method in ("slsqp", "lbfgsb", "sqp"):
         problem = problem_of(two_lamps, free, [{"term": "brightness", "sense": "max"}], [DESK_GOAL, cap])
         results[method] = result = optimize(problem, method=method, max_iterations=100)
         lux = illuminance_lx(two_lamps.element_values(result.solution.irradiance))
         walls = lux[two_lamps.elements.object_mask(["North Wall", "West Wall"]) & (two_lamps.primary >= 0)]
         assert 450.0 * 0.99 <= walls.max() <= 450.0 * 1.001, (method, walls.max())
         assert result.feasible
-    assert results["slsqp"].variables[0].value == pytest.approx(results["lbfgsb"].variables[0].value, rel=2e-3)
+    for method in ("slsqp", "sqp"):
+        assert results[method].variables[0].value == pytest.approx(results["lbfgsb"].variables[0].value, rel=2e-3)
 
 
 def emitter_room():
@@ -182,14 +182,14 @@ def test_an_emitter_cannot_buy_brightness_with_its_own_glow(included):
 def test_an_equality_goal_is_met(two_lamps):
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": "=", "value": 400.0}
-    for method in ("lbfgsb", "slsqp"):
+    for method in ("lbfgsb", "slsqp", "sqp"):
         result = optimize(problem_of(two_lamps, free, LEAST_POWER, [goal]), method=method)
         assert result.goals[0].achieved == pytest.approx(400.0, rel=1e-3)
 
 
 def test_a_maximum_goal_caps_the_light(one_lamp):
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "max", "op": "<=", "value": 800.0}
-    for method in ("lbfgsb", "slsqp"):
+    for method in ("lbfgsb", "slsqp", "sqp"):
         problem = problem_of(
             one_lamp, [{"object": "Lamp", "variable": "power"}], [{"term": "energy", "sense": "max"}], [goal]
         )
@@ -198,7 +198,8 @@ def test_a_maximum_goal_caps_the_light(one_lamp):
         assert result.goals[0].achieved == pytest.approx(800.0, rel=0.01)
 
 
-def test_a_free_spot_turns_to_the_desk():
+@pytest.mark.parametrize("method", ["lbfgsb", "sqp"])
+def test_a_free_spot_turns_to_the_desk(method):
     spot = SpotLight("Spot", (0.4, 0.4, 2.4), (-0.3, 0.2, -1.0), flux=20.0, exponent=8.0)
     model = RadiosityModel(office([], [spot]), SETTINGS)
     free = [
@@ -207,7 +208,7 @@ def test_a_free_spot_turns_to_the_desk():
         {"object": "Spot", "variable": "exponent", "max": 20},
     ]
     goal = {"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 300.0}
-    result = optimize(problem_of(model, free, LEAST_POWER, [goal]))
+    result = optimize(problem_of(model, free, LEAST_POWER, [goal]), method=method)
     to_desk = np.array([1.5, 1.5, 0.75]) - spot.position
     to_desk /= np.linalg.norm(to_desk)
     before = float(np.dot(spot.direction, to_desk))
@@ -678,23 +679,21 @@ def test_two_spots_trade_beam_widths_with_their_aims_held():
     assert exponent_swaps(one, np.array([0.2])) == []
 
 
-def test_a_polish_starts_its_penalty_high_and_keeps_a_met_goal():
-    """A polish is lbfgsb whose augmented Lagrangian starts at POLISH_PENALTY_START (from a design that
-    meets its goals); from a feasible design of the two-lamp office at 2.5× the least power it reaches the least
-    power (the exact optimum: the desk lamp alone at 300 lx)."""
+def test_a_polish_is_sqp_and_reaches_the_least_power_from_a_met_design():
+    """A polish (method auto's third stage) is an sqp start; from a feasible design of the two-lamp office
+    at 2.5× the least power it reaches the least power (the exact optimum: the desk lamp alone at 300 lx)
+    and meets the goal on every iterate it keeps."""
     lamps = [PointLight("Lamp", (1.5, 1.5, 2.3), 100.0), PointLight("Corner", (0.3, 2.7, 2.3), 100.0)]
     model = RadiosityModel(office(lamps), SETTINGS)
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     problem = problem_of(model, free, LEAST_POWER, [DESK_GOAL])
-    run = Run(problem, "polish", 10, None, 1000.0, 0.0)
-    assert run.method == "lbfgsb" and run.penalty_start == POLISH_PENALTY_START
-    assert Run(problem, "lbfgsb", 10, None, 1000.0, 0.0).penalty_start < POLISH_PENALTY_START
+    assert Run(problem, "polish", 10, None, 1000.0, 0.0).method == "sqp"
     optimum = 300.0 / desk_min_lux_per_watt(model, [1.0, 0.0])  # W of the desk lamp alone
     z0 = problem.variables.to_unit(np.array([2.0 * optimum, 0.5 * optimum]))
     assert problem.evaluate(problem.variables.from_unit(z0)).goals_met
     o = _run_start(problem, 0, "polish", z0, 150, True, 1000.0)
-    assert o.method == "polish" and o.rank[0] == 0
-    assert o.x[0] == pytest.approx(optimum, rel=5e-3) and o.x[1] <= 1e-3 * optimum
+    assert o.method == "polish" and o.rank[0] == 0 and o.converged
+    assert o.x[0] == pytest.approx(optimum, rel=2e-3) and o.x[1] <= 1e-3 * optimum
 
 
 def test_a_search_whose_hops_find_nothing_new_polishes_nothing(one_lamp):

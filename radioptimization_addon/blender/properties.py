@@ -116,6 +116,7 @@ _METHOD_LABELS = {
     "slsqp": ("SLSQP", "Sequential quadratic programming with the goals as constraints"),
     "trust-constr": ("Trust Region", "Trust-region interior point with the goals as constraints"),
     "paper": ("Paper", "The paper's BFGS with soft penalties for the goals"),
+    "sqp": ("SQP", "Trust-region SQP that models every goal element by element"),
 }
 METHODS = [(m, *_METHOD_LABELS[m]) for m in model.METHODS]
 

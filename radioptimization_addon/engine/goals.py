@@ -35,13 +35,19 @@ The ratio's stand-in is the soft maximum relative to the group's average a = Σ_
 which is exactly differentiable (∂/∂q_i = s_i/a − a_i · Σ_j s_j q_j / a², s the softmax weights, a_i the
 area weights) and bounded: max/a ≤ softratio ≤ max/a + ln(n)/β, n the number of elements in the group
 (0.018 for 8,000 elements; 0.4% of a ratio of 5). So a met ``ratio <= K`` guarantees the exact ratio.
+``ratio <= K`` also has an exact per-value form, q_i ≤ K·a (every value at most K times the average, a
+linear map of the values like uniformity's), normalized by K·a₀ (a₀ the starting average: a residual
+of the same size as the ratio's relative miss); the element-wise methods impose it value by value, so
+the soft maximum's kinks (which element is brightest) do not reach them. On the conference room's
+*clear* (seed 4), four polishes from the same hops ended at −1.355, −1.335, −1.170, −0.609 with it,
+against −1.340, −1.260, −1.111, −0.605 through the soft ratio (1,088 against 1,046 evaluations).
 
 Every goal has a normalized residual h = (value − K)/σ and a violation: max(0, −h) for ``>=``,
 max(0, h) for ``<=``, |h| for ``=``, which the optimizers and the progress lines use. Whether a goal is
 *satisfied* has one rule, ``DesignGoal.satisfied`` (problem.py): within 1% of K (design.md §3). The
 paper method's penalty for a goal is the area-weighted square of its violation, A_group · violation²
-(§3.4), the other methods' use lives in optimize/ (``min >=`` / ``max <=`` goals element by element in
-lbfgsb, slsqp and trust-constr: ``elementwise``).
+(§3.4), the other methods' use lives in optimize/ (``min >=``, ``max <=``, ``uniformity >=`` and
+``ratio <=`` goals element by element in lbfgsb, sqp, slsqp and trust-constr: ``elementwise``).
 """
 
 from __future__ import annotations
@@ -152,11 +158,11 @@ class BoundGoal:
         return y * (LUMINOUS_EFFICACY / np.pi) if self.goal.quantity == "luminance" else y
 
     def set_scale(self, baseline: float, measures: Measures | None = None):
-        """For K = 0: normalize by the starting value (or 1). A uniformity goal also keeps its target's
-        starting average (its elementwise form's scale)."""
+        """For K = 0: normalize by the starting value (or 1). A uniformity or ratio goal also keeps its
+        target's starting average (its elementwise form's scale)."""
         if self._scale is None:
             self._scale = abs(baseline) if baseline != 0 else 1.0
-        if measures is not None and self.goal.stat == "uniformity":
+        if measures is not None and self.goal.stat in ("uniformity", "ratio"):
             avg = float(self.area_weight @ self.element_values(measures))
             self._value_scale = avg if avg > 0 else 1.0
 
@@ -217,16 +223,20 @@ class BoundGoal:
     @property
     def elementwise(self) -> bool:
         """True when the goal says every value satisfies a bound: ``min >=`` or ``max <=`` (q_i ≥ K,
-        q_i ≤ K) or ``uniformity >=`` (q_i ≥ U · avg), so that it can be imposed value by value, exactly,
-        without a soft extremum."""
-        return (self.goal.stat, self.goal.op) in (("min", ">="), ("max", "<="), ("uniformity", ">="))
+        q_i ≤ K), ``uniformity >=`` (q_i ≥ U · avg) or ``ratio <=`` (q_i ≤ K · avg), so that it can be
+        imposed value by value, exactly, without a soft extremum."""
+        return (self.goal.stat, self.goal.op) in (("min", ">="), ("max", "<="), ("uniformity", ">="),
+                                                  ("ratio", "<="))
 
     def element_constraints(self, m: Measures) -> np.ndarray:
         """c_i (normalized, met when ≤ 0) of an elementwise goal: (K − q_i)/σ for ``min >=``,
-        (q_i − K)/σ for ``max <=``, (U · avg − q_i)/σ_q for ``uniformity >=`` (σ_q: the starting avg)."""
+        (q_i − K)/σ for ``max <=``, (U · avg − q_i)/σ_q for ``uniformity >=`` and (q_i − K · avg)/(K σ_q)
+        for ``ratio <=`` (σ_q: the starting avg)."""
         v = self.element_values(m)
         if self.goal.stat == "uniformity":
             return (self.goal.value * float(self.area_weight @ v) - v) / self.value_scale
+        if self.goal.stat == "ratio":
+            return (v - self.goal.value * float(self.area_weight @ v)) / (self.goal.value * self.value_scale)
         c = (v - self.goal.value) / self.scale
         return -c if self.goal.op == ">=" else c
 
@@ -235,6 +245,10 @@ class BoundGoal:
         if self.goal.stat == "uniformity":
             coefficients = np.asarray(coefficients, dtype=np.float64)
             w = (self.goal.value * coefficients.sum() * self.area_weight - coefficients) / self.value_scale
+        elif self.goal.stat == "ratio":
+            coefficients = np.asarray(coefficients, dtype=np.float64)
+            w = (coefficients - self.goal.value * coefficients.sum() * self.area_weight) / (
+                self.goal.value * self.value_scale)
         else:
             w = coefficients * ((-1.0 if self.goal.op == ">=" else 1.0) / self.scale)
         self._add_value_cotangent(w, cot)
@@ -251,6 +265,8 @@ class BoundGoal:
         dv = self._field_values(radiosity, irradiance)
         if self.goal.stat == "uniformity":
             return (self.goal.value * float(self.area_weight @ dv) - dv) / self.value_scale
+        if self.goal.stat == "ratio":
+            return (dv - self.goal.value * float(self.area_weight @ dv)) / (self.goal.value * self.value_scale)
         return dv * ((-1.0 if self.goal.op == ">=" else 1.0) / self.scale)
 
     @property

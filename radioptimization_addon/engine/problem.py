@@ -45,7 +45,7 @@ FACINGS = ("up", "down", "side")
 FACE_KEYS = ("facing", "within_deg", "material", "attribute")
 WORK_PLANE_KEYS = ("over", "height", "margin", "spacing")
 OPS = (">=", "<=", "=")
-METHODS = ("auto", "lbfgsb", "slsqp", "trust-constr", "paper")  # auto: lbfgsb and paper starts, hops, polish
+METHODS = ("auto", "lbfgsb", "slsqp", "trust-constr", "paper", "sqp")  # auto: lbfgsb and paper starts, hops, sqp polish
 SURFACE_CLASSES = ("auto", "wall", "horizontal", "excluded")  # how the perception terms count a surface
 
 # The one unit table (report v1 spells them in ASCII; ``display_unit`` gives the panel's spelling).

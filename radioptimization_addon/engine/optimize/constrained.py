@@ -3,7 +3,8 @@
 - ``slsqp``: sequential least-squares quadratic programming.
 - ``trust-constr``: scipy's trust-region interior point with BFGS Hessian approximations.
 
-Goals that say every element meets a bound (``min >= K``, ``max <= K``: ``BoundGoal.elementwise``) are
+Goals that say every element meets a bound (``min >= K``, ``max <= K``, ``uniformity >= U``,
+``ratio <= K``: ``BoundGoal.elementwise``) are
 imposed element by element, through an exact **active set**: a round constrains c_i = (K − q_i)/σ ≤ 0
 (resp. (q_i − K)/σ) for the group's elements within ``ACTIVE_MARGIN`` of the bound (at most
 ``ACTIVE_ROWS`` per goal, the closest first, always the worst); after the round, every element of the
@@ -15,8 +16,9 @@ An SLSQP round that stalls (status 8) outside the goals hands the start to L-BFG
 augmented Lagrangian (penalty.py) from where it stopped.
 Each row's Jacobian is one adjoint solve (none for power-only problems, influence factors, whose rows of
 goals linear in the fields are one matrix made once: ``BoundProblem.element_constraint_jacobian``). The
-other goals (``avg``, ``ratio``, ``max >=``, ``min <=``, ``=`` on min / max) are one constraint on their
-smooth stat (goals.py states its bounded error).
+other goals (``avg``, ``ratio >=``, ``max >=``, ``min <=``, ``=`` on min / max) are one constraint on their
+smooth stat (goals.py states its bounded error). ``sqp`` (sqp.py) models every element of every
+elementwise goal at each iterate instead.
 
 Takes a ``run.Run`` and returns (z, converged, reason).
 """

@@ -13,8 +13,13 @@ brightness), every objective term (objectives.py) and every goal (goals.py). Its
   ``InfluenceFactors`` (one solve per free source, once) give B, irradiance and ∂f/∂s in O(N·K).
 - ``"finite_difference"``: the paper's estimate (§4.4): per variable a forward step of 10⁻⁶ in
   normalized coordinates, solved as a *delta* system (I − ρ'F) ΔR = (ρ'∘H' − ρ∘H) + (ρ' − ρ)∘F R
-  (the paper's shooting of the delta emission), so it stays accurate at the solver's tolerance. For
-  verification and the benchmark.
+  (the paper's shooting of the delta emission), so it stays accurate at the solver's tolerance; all
+  variables' systems side by side in one lockstep solve. For verification and the benchmark.
+
+``sensitivities`` makes the same forward differences into a first-order model of every goal row at
+once (``constraint_rows``: each element of an elementwise goal, one row per other goal) and of the
+objective, for optimize/sqp.py: n variables cost one lockstep solve of 3n columns (warm-started from a
+nearby design's), where the adjoint would need one solve per row.
 
 Every forward solve starts from the least-residual combination of the last ``WARM_SOLUTIONS``
 solutions (solver.SolutionSpan), every adjoint solve likewise from its own kind's; forward and adjoint
@@ -377,51 +382,105 @@ class BoundProblem:
             d_strength=cot.strength,
         )
 
-    def _delta_solution(self, base: Evaluation, state: LightingState) -> Solution:
-        """The solution at a nearby state, solved for the change ΔR = R' − R (the paper's shooting of
-        the delta emission): (I − ρ'F) ΔR = (ρ'∘H' − ρ∘H) + (ρ' − ρ)∘(F R). The base solve's own
-        residual is left out, so differences stay accurate at any solver tolerance."""
+    def _delta_solutions(self, base: Evaluation, states: list[LightingState], tolerance: float | None = None,
+                         x0: np.ndarray | None = None) -> tuple[list[Solution], np.ndarray]:
+        """The solutions at nearby states, each solved for its change ΔR = R' − R (the paper's shooting of
+        the delta emission): (I − ρ'F) ΔR = (ρ'∘H' − ρ∘H) + (ρ' − ρ)∘(F R), all states' systems side by
+        side in one lockstep solve (their 3 channels each; one product with F per step for all). The
+        base solve's own residual is left out, so differences stay accurate at any solver tolerance.
+        ``tolerance``: the solves' (relative to each change; None: the model's); ``x0``: a guess of the
+        ΔR columns (n, 3 · len(states)), e.g. those of the last call. Returns the solutions and ΔR."""
         model = self.model
         tr = model.transport
         rho0 = model.side_values(base.state.reflectance)
-        rho = model.side_values(state.reflectance)
-        h = model.direct(state.strengths, state.units)
-        e = model.emission(state.strengths)
         r = base.solution.reflected
-        fr = tr.gather(r)
-        rhs = rho * h - rho0 * base.solution.direct + (rho - rho0) * fr
-        dr, info = tr.solve(rho, rhs)
-        r_new = r + dr
-        return Solution(
-            radiosity=e + r_new,
-            reflected=r_new,
-            irradiance=h + fr + info.product,  # F R' = F R + F ΔR, the latter from the solve
-            direct=h,
-            info=base.solution.info,
-        )
+        fr = base.solution.irradiance - base.solution.direct  # F R
+        rhos, rhss, directs = [], [], []
+        for state in states:
+            rho = model.side_values(state.reflectance)
+            h = model.direct(state.strengths, state.units)
+            rhos.append(rho)
+            rhss.append(rho * h - rho0 * base.solution.direct + (rho - rho0) * fr)
+            directs.append(h)
+        rhs = np.hstack(rhss)
+        guess = x0 if x0 is not None and x0.shape == rhs.shape else None
+        dr, info = tr.solve(np.hstack(rhos), rhs, x0=guess, tolerance=tolerance)
+        out = []
+        for j, (state, h) in enumerate(zip(states, directs, strict=True)):
+            r_new = r + dr[:, 3 * j:3 * j + 3]
+            out.append(Solution(
+                radiosity=model.emission(state.strengths) + r_new,
+                reflected=r_new,
+                irradiance=h + fr + info.product[:, 3 * j:3 * j + 3],  # F R' = F R + F ΔR, from the solve
+                direct=h,
+                info=base.solution.info,
+            ))
+        return out, dr
+
+    def _perturbed(self, ev: Evaluation, tolerance: float | None = None, x0: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, list[Evaluation], np.ndarray | None]:
+        """Per variable j a forward step of ``FD_STEP`` in normalized coordinates (backward at the upper
+        bound): the steps (n,), the designs measured there and the delta solves' ΔR (None on influence
+        factors, whose designs need no solve)."""
+        v = self.variables
+        z0 = v.to_unit(ev.x)
+        steps = np.where(z0 + FD_STEP <= 1.0, FD_STEP, -FD_STEP)
+        xs = []
+        for j in range(v.size):
+            z = z0.copy()
+            z[j] += steps[j]
+            xs.append(v.from_unit(z))
+        states = [self._state(x) for x in xs]
+        if self.influence is not None:
+            return steps, [self._measure(x, st, _InfluenceSolution(self.influence, st.strengths),
+                                         self.influence.element_fields(st.strengths))
+                           for x, st in zip(xs, states, strict=True)], None
+        solutions, dr = self._delta_solutions(ev, states, tolerance, x0)
+        return steps, [self._measure(x, st, sol) for x, st, sol in zip(xs, states, solutions, strict=True)], dr
 
     def _finite_difference(
         self, ev: Evaluation, objective_coef, goal_coefs, element_coefs=None
     ) -> np.ndarray:
         v = self.variables
-        z0 = v.to_unit(ev.x)
         f0 = self.scalar(ev, objective_coef, goal_coefs, element_coefs)
-        dz = np.zeros(v.size)
         t0 = time.perf_counter()
-        for j in range(v.size):
-            step = FD_STEP if z0[j] + FD_STEP <= 1.0 else -FD_STEP
-            z = z0.copy()
-            z[j] += step
-            x = v.from_unit(z)
-            state = self._state(x)
-            if self.influence is not None:
-                sol = _InfluenceSolution(self.influence, state.strengths)
-                perturbed = self._measure(x, state, sol, self.influence.element_fields(state.strengths))
-            else:
-                perturbed = self._measure(x, state, self._delta_solution(ev, state))
-            dz[j] = (self.scalar(perturbed, objective_coef, goal_coefs, element_coefs) - f0) / step
+        steps, perturbed, _ = self._perturbed(ev)
+        dz = np.array([(self.scalar(m, objective_coef, goal_coefs, element_coefs) - f0) / h
+                       for m, h in zip(perturbed, steps, strict=True)])
         self.solve_seconds += time.perf_counter() - t0
-        return dz / v.unit_scale(z0)
+        return dz / v.unit_scale(v.to_unit(ev.x))
+
+    # ---- every goal as rows, and their first-order model (optimize/sqp.py) ----
+    def constraint_rows(self, ev: Evaluation) -> np.ndarray:
+        """Every goal as rows c_r, normalized and met when ≤ 0: an elementwise goal's per-element
+        constraints (``BoundGoal.element_constraints``), any other goal's residual h = (smooth − K)/σ as
+        −h for ``>=``, h for ``<=``, and both h and −h for ``=``."""
+        out = []
+        for g, smooth in zip(self.goals, ev.goal_smooth, strict=True):
+            if g.elementwise:
+                out.append(g.element_constraints(ev.measures))
+                continue
+            h = g.residual(float(smooth))
+            out.append([-h] if g.goal.op == ">=" else [h] if g.goal.op == "<=" else [h, -h])
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def sensitivities(self, ev: Evaluation, tolerance: float | None = None, x0: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """∂objective/∂z (n,) and ∂c_r/∂z (rows × n) of every row (``constraint_rows``) in normalized
+        coordinates, by forward differences whose changes are solved as delta systems (``_perturbed``:
+        one lockstep solve of all variables' systems, so ~3 · n columns per product; accurate to the
+        solve's ``tolerance`` relative to each change, and the step's O(FD_STEP) second-order error).
+        ``x0``: the ΔR of a nearby design's call (the third value returned), a warm start."""
+        t0 = time.perf_counter()
+        steps, perturbed, dr = self._perturbed(ev, tolerance, x0)
+        rows = self.constraint_rows(ev)
+        gradient = np.array([(m.objective - ev.objective) / h for m, h in zip(perturbed, steps, strict=True)])
+        jacobian = np.empty((len(rows), len(steps)))
+        for j, (m, h) in enumerate(zip(perturbed, steps, strict=True)):
+            jacobian[:, j] = (self.constraint_rows(m) - rows) / h
+        self.solve_seconds += time.perf_counter() - t0
+        self.gradient_evaluations += 1
+        return gradient, jacobian, dr
 
     # ---- normalized views for the optimizers ----
     def objective_scale(self) -> float:

@@ -36,11 +36,12 @@ repeats one run before (the same method, point, iterations and penalty) takes th
    gradient does not cross: which wall a spot is aimed at, which lamps stay on, which wall is light or
    dark, a wide or a narrow beam.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from the design they hopped from
-   polished (at most ``POLISH_ITERATIONS`` iterations of lbfgsb with its penalty started at
-   ``penalty.POLISH_PENALTY_START``: from a design that meets its goals, the default start walked out of
-   them and did not come back), and polished again, at most ``REPOLISH_ROUNDS`` times, while the best
-   gains more than ``REPOLISH_GAIN`` (a restart's first weight lets the design slide along goals that
-   the last rounds' stiff weights had pinned; *clear*, seed 2: −0.86, −1.27, −1.32).
+   polished (at most ``POLISH_ITERATIONS`` iterations of ``sqp``, sqp.py: every goal element in its
+   model, so it stays at the goals instead of walking out of them and back as lbfgsb's augmented
+   Lagrangian did; on the conference room's *clear*, seed 0, the whole default −1.3771 in 48 s against
+   −1.3733 in 100 s with lbfgsb polishes of 150 iterations), and polished again, at most
+   ``REPOLISH_ROUNDS`` times, while the best gains more than ``REPOLISH_GAIN`` (a restart's fresh
+   curvature model and trust region let the design move on from where the last one had narrowed).
 
 Stages 2 and 3 run again from the best design while the best gains more than ``REPOLISH_GAIN``, at
 most ``SEARCH_CYCLES`` times in all: a polished design has hops of its own that win (measured on the
@@ -122,7 +123,7 @@ OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # another, the first stage's iterations, the polish's repeats and the least relative gain that repeats
 # it (or the whole of stages 2 and 3, at most SEARCH_CYCLES times).
 DISTINCT = 0.05
-POLISH_ITERATIONS = 150
+POLISH_ITERATIONS = 60
 HOP_ROUNDS = 10
 FIRST_ITERATIONS = 100
 REPOLISH_ROUNDS = 2

@@ -3,8 +3,9 @@
 - ``lbfgsb`` (default): L-BFGS-B with the bounds as true bounds and the goals as quadratic penalties
   on normalized residuals, shifted and weighted between rounds (augmented Lagrangian, PHR): a goal
   ``min >= K`` or ``max <= K`` says every element meets K, so it is imposed element by element,
-  c_i = (K − q_i)/σ, with penalty μ/2 · Σ_i a_i max(0, c_i + λ_i/μ)² (a_i the area fraction) and one
-  multiplier per element, which is exact; other goals use their smooth stat. μ starts at 10 and grows
+  c_i = (K − q_i)/σ (``uniformity >=`` and ``ratio <=`` likewise: goals.py), with penalty
+  μ/2 · Σ_i a_i max(0, c_i + λ_i/μ)² (a_i the area fraction) and one multiplier per element, which is
+  exact; other goals use their smooth stat. μ starts at 10 and grows
   ×10 when the PHR measure max |max(c, −λ/μ)| shrinks by less than 10× in a round; λ ← max(0, λ + μc)
   (λ starts at 1, i.e. a goal is first assumed to be worth one objective scale). Inner solves are
   inexact at first (ftol 10⁻⁴, pgtol 10⁻³, tightened ×10⁻³ / ×10⁻² per round down to 10⁻¹² / 10⁻⁸)
@@ -34,10 +35,6 @@ PENALTY_START, PENALTY_GROWTH, PENALTY_MAX = 10.0, 10.0, 1e8
 PENALTY_ROUNDS = 30
 PENALTY_SHRINK = 0.1  # μ grows ×PENALTY_GROWTH unless a round shrinks the PHR measure at least 10×
 PENALTY_MULTIPLIER_START = 1.0
-# A polish (multistart.py) starts from a design that meets its goals, or nearly: at μ = 10 its first
-# rounds walked far outside them and did not come back within its iterations (measured on the
-# conference room's *clear*, seed 1: from −0.691 to +2.3 and back to the start, kept; at 1000: −0.924).
-POLISH_PENALTY_START = 1e3
 LINE_SEARCH_STEPS = 50  # L-BFGS-B maxls: the narrow step window in front of a steep penalty needs more
 STATIONARY_GRADIENT = 1e-4  # an "ABNORMAL" L-BFGS-B exit counts as converged below this projected gradient
 INNER_FTOL, INNER_GTOL = 1e-12, 1e-8  # final L-BFGS-B tolerances (relative f reduction, projected gradient)
@@ -85,7 +82,7 @@ def _lbfgsb_rounds(run, z0):
     n_goals = p.n_goals
     elementwise = [g.elementwise for g in p.goals]
     weights = [g.area_weight for g in p.goals]
-    mu = run.penalty_start
+    mu = PENALTY_START
     lam = [
         np.full(len(g.elements), PENALTY_MULTIPLIER_START) if e else PENALTY_MULTIPLIER_START
         for g, e in zip(p.goals, elementwise, strict=True)

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import Cancelled
-from . import constrained, penalty
+from . import constrained, penalty, sqp
 from .evaluation import BoundProblem, Evaluation
-from .penalty import PAPER_CLAMP, PENALTY_START, POLISH_PENALTY_START
+from .penalty import PAPER_CLAMP
 
 
 class Stop(Exception):
@@ -40,11 +40,10 @@ class Run:
     """Bookkeeping shared by the methods: normalized functions, iteration callback, best so far."""
 
     def __init__(self, problem: BoundProblem, method, max_iterations, callback, penalty_weight, t_start):
-        """``method``: one of problem.METHODS but auto, or "polish" (lbfgsb from a design that meets its
-        goals: its penalty starts at ``POLISH_PENALTY_START``)."""
+        """``method``: one of problem.METHODS but auto, or "polish" (method auto's name for an sqp start
+        from a hop: sqp.py)."""
         self.p = problem
-        self.penalty_start = POLISH_PENALTY_START if method == "polish" else PENALTY_START
-        method = "lbfgsb" if method == "polish" else method
+        method = "sqp" if method == "polish" else method
         self.method = method
         self.max_iterations = max_iterations
         self.callback = callback
@@ -149,4 +148,6 @@ class Run:
             return penalty.lbfgsb(self, z0)
         if self.method == "paper":
             return penalty.paper(self, z0)
+        if self.method == "sqp":
+            return sqp.sqp(self, z0)
         return constrained.constrained(self, z0)
