@@ -43,7 +43,7 @@ STORED_NUMBERS = {
     "facing": ("ANY", "UP", "DOWN", "SIDE"),
     "preset": ("NONE", "office_filing", "office_writing", "office_technical_drawing", "office_cad",
                "office_conference", "office_reception", "office_archives", "corridor"),
-    "method": ("auto", "lbfgsb", "slsqp", "trust-constr", "paper"),
+    "method": ("auto", "lbfgsb", "slsqp", "trust-constr", "paper", "sqp"),
     "bake_mesh": ("OWN", "BAKE_COPY"),
     "bake_attribute": ("RADIOSITY", "LIGHTING"),
 }
