@@ -27,6 +27,8 @@ from .raycast import RayCaster
 from .sampling import stratified_unit_square
 from .scene import AreaLight, PointLight, Scene, SpotLight
 
+COSN_KEPT = 2  # a cos^n spot's last evaluations kept (Source._cosn_lit)
+
 
 @dataclass
 class SampleGeometry:
@@ -68,19 +70,22 @@ class Source:
     emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
-    _cosn_last: tuple | None = field(default=None, repr=False, compare=False)  # cosn_unit's last (key, result)
+    # _cosn_lit's last COSN_KEPT (key, unit, c, c^n), the newest last
+    _cosn_kept: list = field(default_factory=list, repr=False, compare=False)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
     def _cosn_lit(self, direction: np.ndarray, exponent: float) -> tuple:
         """(key, unit, c, c^n) at a direction and exponent: every sample's cosine to the axis (0 behind
-        the spot) and its power, and the irradiance per unit flux (2N,). The last is kept: cosn_unit and
-        cosn_gradients at the same design (an evaluation and its gradient) share it, and a design whose
-        other variables moved (a finite-difference step, a power change) does not evaluate this spot
-        again."""
+        the spot) and its power, and the irradiance per unit flux (2N,). The last ``COSN_KEPT`` are kept:
+        cosn_unit and cosn_gradients at the same design (an evaluation and its gradient) share one, a
+        design whose other variables moved (a power change) does not evaluate this spot again, and
+        forward differences (BoundProblem.sensitivities: a step of this spot's direction, then one of
+        another variable at this spot's design) evaluate it once per step of its own."""
         key = (np.asarray(direction, dtype=np.float64).tobytes(), float(exponent))
-        last = self._cosn_last
-        if last is not None and last[0] == key:
-            return last
+        for i, kept in enumerate(self._cosn_kept):
+            if kept[0] == key:
+                self._cosn_kept.append(self._cosn_kept.pop(i))
+                return kept
         geo = self.geometry
         c = geo.direction64() @ direction
         np.maximum(c, 0.0, out=c)
@@ -89,8 +94,9 @@ class Source:
         unit = np.bincount(geo.side, weights=cn * geo.g, minlength=geo.sides).astype(np.float64, copy=False)
         unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
         unit.flags.writeable = False
-        self._cosn_last = (key, unit, c, cn)
-        return self._cosn_last
+        self._cosn_kept.append((key, unit, c, cn))
+        del self._cosn_kept[:-COSN_KEPT]
+        return self._cosn_kept[-1]
 
     def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
         """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction`` (kept for the
