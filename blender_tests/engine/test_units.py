@@ -185,9 +185,10 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
     assert study.result.total_iterations >= 5
     assert np.all(np.diff(fractions) >= 0) and fractions[-1] == 1.0
     assert len(set(fractions)) >= 5  # it moves during the run, not only at the end
-    # L-BFGS-B stops abruptly (its relative reduction test), so the last step to done stays large, but the
-    # bar has moved past the form factors' share well before it (measured: 0.36-0.58 before done)
-    assert fractions[-2] > 0.3 and max(np.diff(fractions)) < 0.7
+    # a search that ends before its plan's last stages (nothing left to gain) jumps to done, so the last
+    # step stays large, but the bar has moved past the form factors' share (0.2) well before it (measured:
+    # 0.36-0.58 before done with L-BFGS-B polishes, 0.298 with sqp's, which end the first cycle sooner)
+    assert fractions[-2] > 0.25 and max(np.diff(fractions)) < 0.75
     assert p.state.seconds_left == 0.0
 
 
