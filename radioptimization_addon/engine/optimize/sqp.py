@@ -24,9 +24,10 @@ line searches spend most evaluations in front of a stiff penalty's wall; SLSQP w
 (constrained.py) sees ~24 elements per goal, and its first steps left the others far behind. Here every
 iterate's model holds every element, so a step lands where the goals hold to first order.
 
-Measured on the conference room's *clear* (seed 4), four polishes from the same hops of the default's
-design: −1.355, −1.267, −1.325, −1.334 in 28 s (21–60 iterations), against L-BFGS-B's augmented
-Lagrangian −1.340, −1.260, −1.111, −0.605 in 23 s (146–150 iterations).
+Measured on the conference room's *clear* (seed 4), four polishes from the same four hops of a default's
+design: −1.356, −1.339, −1.339, −1.106 in 25.5 s (23, 47, 56 and 60 iterations), against the previous
+polish, L-BFGS-B's augmented Lagrangian from μ = 10³ (and the ratio goal through its soft maximum),
+−1.340, −1.260, −1.111, −0.605 in 22.8 s (150 iterations each).
 
 Takes a ``run.Run`` and returns (z, converged, reason).
 """
