@@ -428,6 +428,35 @@ def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeyp
     assert fresh.objective == by_index[2].objective and fresh.evaluations > 0
 
 
+def test_a_polish_that_takes_no_step_does_not_win_over_the_design_it_started_from(two_lamps, monkeypatch):
+    """A polish from a design already at its optimum takes no step: it is that design (re-evaluated from
+    cold, its last bits differ), so it takes that design's rank and objective and does not win over the
+    start that reached it (whose history the report shows). Here every polish stands still and comes
+    back 10⁻⁹ lower: without the rule one of them would win."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Desk", "variable": "reflectance", "max": 0.9}]
+    terms = [{"term": "clear", "sense": "max"}, {"term": "power", "weight": 0.05}]
+    design = parse_sections(free, terms, [DESK_GOAL], optimizer={"multi_start": 4, "workers": 1,
+                                                                 "max_iterations": 40})
+    problem = build_problem(two_lamps, design)
+
+    def still(problem, index, method, z0, *args, **kwargs):
+        if method != "polish":
+            return _run_start(problem, index, method, z0, *args, **kwargs)
+        problem.reset()
+        ev = problem.evaluate(problem.variables.from_unit(z0))
+        rank = (0, ev.objective - 1e-9) if ev.goals_met else (1, ev.worst_violation - 1e-9)
+        return _Outcome(index, method, rank, ev.x.copy(), ev.objective - 1e-9, True, "still", [ev.objective], 0, 1,
+                        0, np.array(z0, dtype=np.float64))
+
+    monkeypatch.setattr(multistart, "_run_start", still)
+    result = optimize(problem, options=design.optimizer, seed=3)
+    polished = [i for i, m in enumerate(result.start_methods) if m == "polish"]
+    assert polished, "degenerate test: nothing was polished"
+    assert result.start_methods[result.best_start] != "polish" and len(result.history) > 1
+    for i in polished:
+        assert result.start_iterations[i] == 0 and result.start_objectives[i] in result.start_objectives[:i]
+
+
 def test_a_worker_takes_the_first_start_while_this_process_runs_the_last(two_lamps):
     """With 2 processes a stage's first start goes to the worker before this process takes the last one
     from the back, and each process takes the next start left when its own ends (offered to the pool all

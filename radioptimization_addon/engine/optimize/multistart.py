@@ -603,7 +603,13 @@ def optimize(
                                                           step + round_index)):
                     return True
                 before = min(o.rank for o in picked)
+                sources = {o.index: o for o in picked}
                 picked = sorted(outcomes[-len(stage):], key=lambda o: o.index)  # in start order, as in any process
+                for o in picked:
+                    if o.iterations == 0:
+                        # no step taken: the design it started from (re-evaluated cold, its last bits differ),
+                        # which must not win over that design's own start (the report's history would be empty)
+                        o.rank, o.objective = sources[origin[o.index]].rank, sources[origin[o.index]].objective
                 after = min(o.rank for o in picked)
                 if round_index and not _gains(after, before, REPOLISH_GAIN):
                     break
