@@ -111,7 +111,7 @@ STATS = [(s, *_STAT_LABELS[s]) for s in model.STATS]
 _OP_LABELS = {">=": ("≥", "At least"), "<=": ("≤", "At most"), "=": ("=", "Equal to")}
 OPS = [(o, *_OP_LABELS[o]) for o in model.OPS]
 _METHOD_LABELS = {
-    "auto": ("Auto", "Several starts of L-BFGS-B and the paper's method; the best design is kept"),
+    "auto": ("Auto", "Starts of L-BFGS-B and the paper's method, hops to other designs, SQP polish; the best is kept"),
     "lbfgsb": ("L-BFGS-B", "Quasi-Newton with bounds; goals as exact constraints (augmented Lagrangian)"),
     "slsqp": ("SLSQP", "Sequential quadratic programming with the goals as constraints"),
     "trust-constr": ("Trust Region", "Trust-region interior point with the goals as constraints"),
