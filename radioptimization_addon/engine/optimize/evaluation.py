@@ -450,18 +450,25 @@ class BoundProblem:
         self.solve_seconds += time.perf_counter() - t0
         return dz / v.unit_scale(v.to_unit(ev.x))
 
-    # ---- every goal as rows, and their first-order model (optimize/sqp.py) ----
-    def constraint_rows(self, ev: Evaluation) -> np.ndarray:
-        """Every goal as rows c_r, normalized and met when ≤ 0: an elementwise goal's per-element
-        constraints (``BoundGoal.element_constraints``), any other goal's residual h = (smooth − K)/σ as
-        −h for ``>=``, h for ``<=``, and both h and −h for ``=``."""
+    # ---- every goal as constraints, as rows, and their first-order model (optimize/sqp.py) ----
+    def goal_constraints(self, ev: Evaluation) -> list:
+        """Per goal, normalized and met when ≤ 0 (an equality's when 0): an elementwise goal's per-element
+        constraints (``BoundGoal.element_constraints``, an array), any other goal's residual
+        h = (smooth − K)/σ as −h for ``>=``, h for ``<=`` and ``=`` (a float)."""
         out = []
         for g, smooth in zip(self.goals, ev.goal_smooth, strict=True):
             if g.elementwise:
                 out.append(g.element_constraints(ev.measures))
-                continue
-            h = g.residual(float(smooth))
-            out.append([-h] if g.goal.op == ">=" else [h] if g.goal.op == "<=" else [h, -h])
+            else:
+                h = g.residual(float(smooth))
+                out.append(-h if g.goal.op == ">=" else h)
+        return out
+
+    def constraint_rows(self, ev: Evaluation) -> np.ndarray:
+        """Every goal as rows c_r met when ≤ 0: ``goal_constraints`` with an equality's h as two rows, h
+        and −h."""
+        out = [[c, -c] if g.goal.op == "=" and not g.elementwise else np.atleast_1d(c)
+               for g, c in zip(self.goals, self.goal_constraints(ev), strict=True)]
         return np.concatenate(out) if out else np.zeros(0)
 
     def sensitivities(self, ev: Evaluation, tolerance: float | None = None, x0: np.ndarray | None = None

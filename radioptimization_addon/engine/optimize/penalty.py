@@ -92,16 +92,6 @@ def _lbfgsb_rounds(run, z0):
     previous = np.inf
     reason, converged = "", False
 
-    def constraints(ev):
-        """Per goal: c (array for elementwise goals, scalar otherwise; inequalities met at ≤ 0)."""
-        h = run.residuals(ev)
-        return [
-            g.element_constraints(ev.measures)
-            if e
-            else (h[j] if run.equality[j] else run.signs[j] * h[j])
-            for j, (g, e) in enumerate(zip(p.goals, elementwise, strict=True))
-        ]
-
     for round_index in range(PENALTY_ROUNDS if n_goals else 1):
         # Inexact inner solves: loose early, while the multipliers are still far off.
         ftol, gtol = INNER_FTOL, INNER_GTOL
@@ -117,7 +107,7 @@ def _lbfgsb_rounds(run, z0):
             f = ev.objective / run.f_scale
             dpsi = np.zeros(n_goals)
             element_coefs = {}
-            for j, c in enumerate(constraints(ev)):
+            for j, c in enumerate(p.goal_constraints(ev)):
                 if elementwise[j]:
                     shifted = np.maximum(0.0, c + lam[j] / mu)
                     f += 0.5 * mu * float(weights[j] @ (shifted**2 - (lam[j] / mu) ** 2))
@@ -157,7 +147,7 @@ def _lbfgsb_rounds(run, z0):
         if n_goals == 0:
             converged = inner_done
             break
-        cs = constraints(p.evaluate(run.x_of(z)))
+        cs = p.goal_constraints(p.evaluate(run.x_of(z)))
         # PHR measure: feasibility and complementarity, max |max(c, −λ/μ)| (|c| for equalities).
         measure = max(
             float(
