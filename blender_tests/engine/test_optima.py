@@ -14,7 +14,14 @@ import pytest
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
-from radioptimization_addon.engine.optimize.hops import EXPONENT_STEP, exponent_swaps, hop_plan, lamps_on, mirror_hops
+from radioptimization_addon.engine.optimize.hops import (
+    EXPONENT_STEP,
+    exponent_swaps,
+    hop_plan,
+    lamps_on,
+    mirror_hops,
+    target_hops,
+)
 from radioptimization_addon.engine.optimize.multistart import (
     DISTINCT,
     SEARCH_CYCLES,
@@ -706,6 +713,53 @@ def test_two_spots_trade_beam_widths_with_their_aims_held():
     # one free exponent: nothing to trade
     one = problem_of(problem.model, free[:1], [{"term": "clear", "sense": "max"}])
     assert exponent_swaps(one, np.array([0.2])) == []
+
+
+def test_a_target_hop_points_a_spot_at_the_centre_of_a_lit_goal_with_a_beam_as_wide_as_its_target():
+    """target_hops: each aimed spot's axis on the area-weighted centre of a ``>=`` goal's target (the
+    desk's centre), and a free exponent whose half-intensity cone reaches the edge of the disc with the
+    target's RMS radius (a 1 m × 0.8 m desk 1.55 m below the spot: n = 12.9), clipped to its range;
+    ``<=`` goals and aims outside a spot's range make no hop."""
+    desk_centre = np.array([1.5, 1.5, 0.75])
+
+    def problem(side_direction, exponent_min=1.0):
+        spots = [SpotLight("Over", (1.5, 1.5, 2.3), (0.3, 0.0, -1.0), flux=5.0, exponent=8.0),
+                 SpotLight("Side", (0.4, 1.5, 2.3), side_direction, flux=5.0, exponent=8.0)]
+        model = RadiosityModel(office([PointLight("Lamp", (2.5, 2.5, 2.3), 50.0)], spots),
+                               Settings(max_element_size=0.1, rays_per_side=4))
+        free = [{"object": "Lamp", "variable": "power"},
+                {"object": "Over", "variable": "power", "max": 20}, {"object": "Over", "variable": "direction"},
+                {"object": "Over", "variable": "exponent", "min": exponent_min, "max": 60},
+                {"object": "Side", "variable": "direction"}]
+        walls = {"objects": ["North Wall"], "quantity": "illuminance", "stat": "max", "op": "<=", "value": 500.0}
+        return problem_of(model, free, LEAST_POWER, [DESK_GOAL, walls])
+
+    p = problem((0.5, 0.0, -1.0))
+    v = p.variables
+    z = np.full(v.size, 0.4)
+    hops = target_hops(p, z)
+    assert len(hops) == 2  # one per spot, for the desk's goal alone
+    over, side = v.spots[1], v.spots[2]
+    for spot, hop, at in ((over, hops[0], (1.5, 1.5, 2.3)), (side, hops[1], (0.4, 1.5, 2.3))):
+        axis = v._direction(spot, v.from_unit(hop))[0]
+        towards = desk_centre - np.array(at)
+        np.testing.assert_allclose(axis, towards / np.linalg.norm(towards), atol=1e-9)
+        moved = np.nonzero(hop != z)[0]
+        kept = {spot.direction_index, spot.direction_index + 1, spot.exponent_index}
+        assert set(moved) <= kept  # the powers and the other spot held
+    radius = np.sqrt(2.0 * (1.0**2 + 0.8**2) / 12.0)  # the disc with the desk's RMS radius
+    n = np.log(0.5) / np.log(np.cos(np.arctan(radius / 1.55)))
+    assert n == pytest.approx(12.87, abs=0.01)
+    assert v.from_unit(hops[0])[over.exponent_index] == pytest.approx(n, rel=0.02)
+    # a covering beam wider than the range allows: the widest (the lowest n) there is
+    narrow = problem((0.5, 0.0, -1.0), exponent_min=20.0)
+    assert narrow.variables.from_unit(target_hops(narrow, z)[0])[over.exponent_index] == pytest.approx(20.0)
+    # a spot whose range (80° from its start) does not reach the desk: no hop of its own
+    away = problem((-1.0, 0.0, 0.3))
+    (only,) = target_hops(away, z)
+    side = away.variables.spots[2]
+    held = slice(side.direction_index, side.direction_index + 2)
+    assert np.array_equal(only[held], z[held])  # Side's aim held: the hop is Over's
 
 
 def test_a_polish_is_sqp_and_reaches_the_least_power_from_a_met_design():

@@ -23,6 +23,17 @@ n = 46, east spot up at n = 7.7) the swap and three polishes reached −4.23, a 
 had found (−4.56 there; −4.45 on seed 0's model, polished) and no exponent step reached (46 to 15 is
 three steps, each losing on its own).
 
+``target_hops`` makes the move a lighting designer makes for a task: each aimed spot pointed at the
+centre of a goal's target that asks for light (a ``>=`` or ``=`` goal: at least so many lux on the
+table), its
+beam, where the exponent is free, made as wide as the target (the half-intensity cone reaching the
+target's edge as the spot sees it; ``_covering_exponent``). Measured on *private*: at seeds 4 and 1 the
+default ended with two lamps at the ceiling's cap (−3.964, −4.222) while the best designs found on those
+models light one (−4.740, −4.569); from those ends, the east (seed 4) or west (seed 1) spot on the table
+as a wide beam and three polishes reached the one-lamp family, −4.638 and −4.500 — a move no turn, edge
+or exponent step makes, since the spot must turn onto the table and widen at once, and only then can a
+lamp go off.
+
 At every hop the powers are then solved again (multistart.py, ``_scan_start``).
 """
 
@@ -44,8 +55,10 @@ def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
 
 
 def all_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
-    """Every hop from a design, in this order: ``hop_plan``'s, ``mirror_hops``', ``exponent_swaps``'."""
-    return hop_plan(z_best, problem.variables.names) + mirror_hops(problem, z_best) + exponent_swaps(problem, z_best)
+    """Every hop from a design, in this order: ``hop_plan``'s, ``mirror_hops``', ``exponent_swaps``',
+    ``target_hops``'."""
+    return (hop_plan(z_best, problem.variables.names) + mirror_hops(problem, z_best)
+            + exponent_swaps(problem, z_best) + target_hops(problem, z_best))
 
 
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
@@ -161,4 +174,55 @@ def exponent_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
         _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
         if np.any(z != z_best):
             out.append(z)
+    return out
+
+
+def _covering_exponent(axis: np.ndarray, spot_at: np.ndarray, points: np.ndarray, weights: np.ndarray) -> float:
+    """The cos^n exponent whose half-intensity cone (cos^n θ½ = ½) reaches the edge of a target seen from
+    ``spot_at`` along ``axis``: θ½ = atan(R / d), d the distance to the target's centre along the axis and
+    R = √2 × the area-weighted RMS distance of its ``points`` from the axis (a disc's radius, from its
+    RMS). A target too small to measure gets the narrowest beam (inf, clipped by the caller)."""
+    rel = points - spot_at
+    along = rel @ axis
+    across = rel - np.outer(along, axis)
+    radius = np.sqrt(2.0 * float(weights @ np.einsum("ij,ij->i", across, across)))
+    half = np.arctan2(radius, float(weights @ along))
+    if not 0.0 < half < np.pi / 2:
+        return np.inf if half <= 0.0 else 0.0
+    return float(np.log(0.5) / np.log(np.cos(half)))
+
+
+def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Each free-aimed spot pointed at the area-weighted centre of each face target of a ``>=`` or ``=`` goal,
+    with, where its exponent is free, the beam that covers that target (``_covering_exponent``, clipped
+    to its range); an aim outside the spot's range is no hop (module docstring)."""
+    v = problem.variables
+    aimed = [k for k, spot in v.spots.items() if spot.direction_index is not None]
+    targets = [g for g in problem.goals if g.goal.op in (">=", "=") and g.plane is None]
+    if not aimed or not targets:
+        return []
+    at = _positions(problem, aimed)
+    centroid = problem.model.elements.centroid
+    out = []
+    for g in targets:
+        points = centroid[g.elements]
+        centre = g.area_weight @ points
+        for k in aimed:
+            axis = centre - at[k]
+            if not np.linalg.norm(axis) > 0:
+                continue
+            axis = axis / np.linalg.norm(axis)
+            uv = v.aim(k, axis)
+            if uv is None:
+                continue
+            z = z_best.copy()
+            i = v.spots[k].direction_index
+            z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
+            e = v.spots[k].exponent_index
+            if e is not None:
+                x = v.from_unit(z)
+                x[e] = np.clip(_covering_exponent(axis, at[k], points, g.area_weight), v.lower[e], v.upper[e])
+                z[e] = np.clip(v.to_unit(x)[e], 0.0, 1.0)
+            if np.any(z != z_best):
+                out.append(z)
     return out

@@ -25,7 +25,8 @@ repeats one run before (the same method, point, iterations and penalty) takes th
    0.231 crossed).
 2. hops from the best design so far (hops.py: ``hop_plan``'s turns of each spot and aims at the edges
    of its range, switches of each power, far ends of each reflectance, steps of each exponent;
-   ``mirror_hops``' exchanges between two spots, ``exponent_swaps``' trades of two spots' beam widths).
+   ``mirror_hops``' exchanges between two spots, ``exponent_swaps``' trades of two spots' beam widths,
+   ``target_hops``' spots pointed at a lit goal's target with a beam as wide as it).
    At every hop the powers are solved again with the other variables held
    (``BoundProblem.power_subproblem``: influence factors, no radiosity solve per evaluation; SLSQP with
    the goals as constraints, whose rows on the powers are one matrix, from the hop's powers and from
@@ -34,7 +35,7 @@ repeats one run before (the same method, point, iterations and penalty) takes th
    more than ``HOP_GAIN`` starts the next round (at most ``HOP_ROUNDS``: a round of ~30 hops takes 2–3 s
    on the conference room, so the hops walk on until no move gains). These are the discrete choices a
    gradient does not cross: which wall a spot is aimed at, which lamps stay on, which wall is light or
-   dark, a wide or a narrow beam.
+   dark, a wide or a narrow beam, which spot lights the task.
 3. the best ``multi_start`` hops that are distinct (``DISTINCT``) from the design they hopped from
    polished (at most ``POLISH_ITERATIONS`` iterations of ``sqp``, sqp.py: every goal element in its
    model, so it stays at the goals instead of walking out of them and back as lbfgsb's augmented
@@ -274,8 +275,11 @@ def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=Non
     """A hop (method "scan"): the powers optimized (``SCAN_METHOD``) with every other variable held at
     z0's values, on the power subproblem (influence factors, no solve per evaluation; the sources' solves
     shared with earlier hops through the problem's column cache), from the hop's powers and from each of
-    ``SCAN_LEVELS`` (every power there), the best kept (ranked as the starts, ties to the earlier); the
-    outcome on the problem."""
+    ``SCAN_LEVELS`` (every power there), the best kept (ranked as the starts, ties to the earlier). The
+    outcome is ranked on the subproblem's own evaluation: its influence factors are the whole problem's
+    radiosity at that shape, split by source, so no solve of the whole problem is made for it (one
+    cold solve per hop, 9 ms of its ~100 on the conference room); a stage that starts from it, and the
+    final result, evaluate it on the whole problem."""
     x0 = problem.variables.from_unit(np.clip(z0, 0.0, 1.0))
     sub = problem.power_subproblem(x0, problem.column_cache)
     _trim_columns(problem.column_cache)
@@ -290,11 +294,10 @@ def _scan_start(problem, index, z0, max_iterations, penalty_weight, callback=Non
             stopped = stop
             break
     o = min(runs, key=lambda o: o.rank)  # (min keeps the first of equals)
-    problem.reset()
-    ev = problem.evaluate(problem.with_powers(x0, sub, o.x))
-    outcome = _Outcome(index, "scan", Run.rank(ev), ev.x.copy(), ev.objective, o.converged, o.reason, o.history,
-                       sum(r.iterations for r in runs), sum(r.evaluations for r in runs) + 1,
-                       sum(r.gradient_evaluations for r in runs), problem.variables.to_unit(ev.x),
+    x = problem.with_powers(x0, sub, o.x)
+    outcome = _Outcome(index, "scan", o.rank, x, o.objective, o.converged, o.reason, o.history,
+                       sum(r.iterations for r in runs), sum(r.evaluations for r in runs),
+                       sum(r.gradient_evaluations for r in runs), problem.variables.to_unit(x),
                        process=os.getpid())
     if stopped is not None:
         raise _Cancelled(outcome)
