@@ -719,10 +719,10 @@ def test_a_target_hop_points_a_spot_at_the_centre_of_a_lit_goal_with_a_beam_as_w
     """target_hops: each aimed spot's axis on the area-weighted centre of a ``>=`` goal's target (the
     desk's centre), and a free exponent whose half-intensity cone reaches the edge of the disc with the
     target's RMS radius (a 1 m × 0.8 m desk 1.55 m below the spot: n = 12.9), clipped to its range;
-    ``<=`` goals and aims outside a spot's range make no hop."""
+    an ``=`` goal makes the same hops, ``<=`` goals and aims outside a spot's range make none."""
     desk_centre = np.array([1.5, 1.5, 0.75])
 
-    def problem(side_direction, exponent_min=1.0):
+    def problem(side_direction, exponent_min=1.0, desk_goal=DESK_GOAL):
         spots = [SpotLight("Over", (1.5, 1.5, 2.3), (0.3, 0.0, -1.0), flux=5.0, exponent=8.0),
                  SpotLight("Side", (0.4, 1.5, 2.3), side_direction, flux=5.0, exponent=8.0)]
         model = RadiosityModel(office([PointLight("Lamp", (2.5, 2.5, 2.3), 50.0)], spots),
@@ -732,7 +732,7 @@ def test_a_target_hop_points_a_spot_at_the_centre_of_a_lit_goal_with_a_beam_as_w
                 {"object": "Over", "variable": "exponent", "min": exponent_min, "max": 60},
                 {"object": "Side", "variable": "direction"}]
         walls = {"objects": ["North Wall"], "quantity": "illuminance", "stat": "max", "op": "<=", "value": 500.0}
-        return problem_of(model, free, LEAST_POWER, [DESK_GOAL, walls])
+        return problem_of(model, free, LEAST_POWER, [desk_goal, walls])
 
     p = problem((0.5, 0.0, -1.0))
     v = p.variables
@@ -754,6 +754,9 @@ def test_a_target_hop_points_a_spot_at_the_centre_of_a_lit_goal_with_a_beam_as_w
     # a covering beam wider than the range allows: the widest (the lowest n) there is
     narrow = problem((0.5, 0.0, -1.0), exponent_min=20.0)
     assert narrow.variables.from_unit(target_hops(narrow, z)[0])[over.exponent_index] == pytest.approx(20.0)
+    # an equality on the desk's light asks for light too
+    exact = problem((0.5, 0.0, -1.0), desk_goal={**DESK_GOAL, "stat": "avg", "op": "=", "value": 400.0})
+    assert [np.array_equal(a, b) for a, b in zip(target_hops(exact, z), hops, strict=True)] == [True, True]
     # a spot whose range (80° from its start) does not reach the desk: no hop of its own
     away = problem((-1.0, 0.0, 0.3))
     (only,) = target_hops(away, z)
