@@ -104,10 +104,13 @@ class BoundProblem:
         include_emitters: bool = False,
         shape: LightingState | None = None,
         column_cache: dict | None = None,
+        library: TermLibrary | None = None,
     ):
         """``shape``: a power-only problem at the reflectances and spot shapes of another design's lighting
         state (``power_subproblem``), instead of the scene's; ``column_cache``: its influence factors'
-        shared solves (variables.InfluenceFactors)."""
+        shared solves (variables.InfluenceFactors); ``library``: the terms of another problem on the same
+        model with the same adaptation and emitters setting (a power subproblem's parent's: they depend
+        on nothing else, and building them takes ~3 ms on the conference room, a hop's ~3%)."""
         if gradient not in GRADIENT_MODES:
             raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
         self.model = model
@@ -119,8 +122,10 @@ class BoundProblem:
         if self.variables.size == 0:
             raise InputError("free: no free variables to optimize")
         self.objective = Objective(terms)
-        self.perception = Perception(model, adaptation)
-        self.library = TermLibrary(model, self.perception, include_emitters)
+        if library is None:
+            library = TermLibrary(model, Perception(model, adaptation), include_emitters)
+        self.perception = library.perception
+        self.library = library
         indices = range(len(goals)) if goal_indices is None else goal_indices
         self.goals = [BoundGoal(g, model, f"constraints[{i}]") for i, g in zip(indices, goals, strict=True)]
         self.planes = {g.goal.work_plane: g.plane for g in self.goals if g.plane is not None}  # work planes
@@ -179,7 +184,7 @@ class BoundProblem:
             raise ValueError("a power subproblem with work planes")
         free = [f for f in self.free if f.variable == "power"]
         return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x),
-                            column_cache=column_cache)
+                            column_cache=column_cache, library=self.library)
 
     def powers_of(self, x: np.ndarray, sub: BoundProblem) -> np.ndarray:
         """A power subproblem's design: design ``x``'s free powers in ``sub``'s variable order."""
