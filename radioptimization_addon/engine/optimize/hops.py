@@ -108,6 +108,17 @@ def _positions(problem, keys: list[int]) -> dict[int, np.ndarray]:
     return {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in keys}
 
 
+def _aimed(v) -> list[int]:
+    """The spots (source indices) whose direction is free."""
+    return [k for k, spot in v.spots.items() if spot.direction_index is not None]
+
+
+def _set_aim(z: np.ndarray, v, k: int, uv) -> None:
+    """Spot ``k``'s (u, v) written into normalized ``z`` (u ∈ [−1, 1] is z = (u + 1)/2)."""
+    i = v.spots[k].direction_index
+    z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0
+
+
 def _nearest_pairs(at: dict[int, np.ndarray]) -> list[tuple[int, int]]:
     """Each spot of ``at`` (source index: position) with its nearest other one (ties to the lower index),
     each pair once, in order of first appearance; spots at one position are not paired."""
@@ -142,7 +153,7 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     v = problem.variables
     x = v.from_unit(z_best)
     power_of = {k: i for i, k in v.power_variables}
-    aimed = [k for k, spot in v.spots.items() if spot.direction_index is not None]
+    aimed = _aimed(v)
     at = _positions(problem, aimed)
     axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
     out = []
@@ -154,8 +165,7 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
             continue
         z = z_best.copy()
         for k, uv in ((a, uv_a), (b, uv_b)):
-            i = v.spots[k].direction_index
-            z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
+            _set_aim(z, v, k, uv)
         _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
         _trade(v, z, z_best, x, power_of.get(a), power_of.get(b))
         out.append(z)
@@ -181,15 +191,15 @@ def _covering_exponent(axis: np.ndarray, spot_at: np.ndarray, points: np.ndarray
     """The cos^n exponent whose half-intensity cone (cos^n θ½ = ½) reaches the edge of a target seen from
     ``spot_at`` along ``axis``: θ½ = atan(R / d), d the distance to the target's centre along the axis and
     R = √2 × the area-weighted RMS distance of its ``points`` from the axis (a disc's radius, from its
-    RMS). A target too small to measure gets the narrowest beam (inf, clipped by the caller)."""
+    RMS). ``axis`` points at the weighted centre, so d > 0; a target of no width gets the narrowest beam
+    (inf, clipped by the caller)."""
     rel = points - spot_at
     along = rel @ axis
     across = rel - np.outer(along, axis)
     radius = np.sqrt(2.0 * float(weights @ np.einsum("ij,ij->i", across, across)))
-    half = np.arctan2(radius, float(weights @ along))
-    if not 0.0 < half < np.pi / 2:
-        return np.inf if half <= 0.0 else 0.0
-    return float(np.log(0.5) / np.log(np.cos(half)))
+    if radius == 0.0:
+        return np.inf
+    return float(np.log(0.5) / np.log(np.cos(np.arctan2(radius, float(weights @ along)))))
 
 
 def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
@@ -197,7 +207,7 @@ def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     with, where its exponent is free, the beam that covers that target (``_covering_exponent``, clipped
     to its range); an aim outside the spot's range is no hop (module docstring)."""
     v = problem.variables
-    aimed = [k for k, spot in v.spots.items() if spot.direction_index is not None]
+    aimed = _aimed(v)
     targets = [g for g in problem.goals if g.goal.op in (">=", "=") and g.plane is None]
     if not aimed or not targets:
         return []
@@ -208,16 +218,15 @@ def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
         points = centroid[g.elements]
         centre = g.area_weight @ points
         for k in aimed:
-            axis = centre - at[k]
-            if not np.linalg.norm(axis) > 0:
+            distance = float(np.linalg.norm(centre - at[k]))
+            if not distance > 0:
                 continue
-            axis = axis / np.linalg.norm(axis)
+            axis = (centre - at[k]) / distance
             uv = v.aim(k, axis)
             if uv is None:
                 continue
             z = z_best.copy()
-            i = v.spots[k].direction_index
-            z[i:i + 2] = (np.asarray(uv) + 1.0) / 2.0  # u ∈ [−1, 1] is z = (u + 1)/2
+            _set_aim(z, v, k, uv)
             e = v.spots[k].exponent_index
             if e is not None:
                 x = v.from_unit(z)
