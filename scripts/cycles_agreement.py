@@ -4,8 +4,9 @@
 
 OUT.blend is what the CLI writes with ``--out`` (or the panel's file after Apply): its meshes carry the
 ``Radiosity`` colours the engine predicted, on each object's bake copy (``NAME Bake``) where the run
-made one. The script shows exactly those meshes to rendering (a bake copy in place of its original),
-bakes Cycles' DIFFUSE pass (direct, indirect and colour: outgoing diffuse radiance, what ``Radiosity``
+made one. The script renders the bake copies in place of their originals (as the panel's switch
+does; every other object stays as the file has it, so its shadows and reflections count), bakes
+Cycles' DIFFUSE pass (direct, indirect and colour: outgoing diffuse radiance, what ``Radiosity``
 stores) to a scratch attribute with converged light paths (64 bounces, no clamping), and prints per
 object the mean corner luminance predicted / baked − 1. The file is read, never written.
 """
@@ -26,22 +27,16 @@ sys.path.insert(0, str(ROOT / "blender_tests" / "addon"))  # the project's Cycle
 import cycles_bake  # noqa: E402
 
 from radioptimization_addon.blender import color_attributes  # noqa: E402
-from radioptimization_addon.blender.bake_copy import BAKE_SUFFIX  # noqa: E402
+from radioptimization_addon.blender.bake_copy import BAKE_TAG, bake_copies, use_bake_copies  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 
 
 def predicted_meshes(scene) -> list:
     """The meshes that hold the prediction: each object's bake copy if it has one, else the object, of
     those with a ``Radiosity`` attribute."""
-    names = {o.name for o in scene.objects}
-    out = []
-    for o in scene.objects:
-        if o.type != "MESH" or o.name.endswith(BAKE_SUFFIX):
-            continue
-        shown = scene.objects[o.name + BAKE_SUFFIX] if o.name + BAKE_SUFFIX in names else o
-        if shown.data.color_attributes.get(color_attributes.ATTRIBUTE) is not None:
-            out.append(shown)
-    return out
+    copy_of = {c[BAKE_TAG]: c for c in bake_copies()}
+    shown = (copy_of.get(o.name, o) for o in scene.objects if o.type == "MESH" and BAKE_TAG not in o)
+    return [o for o in shown if o.data.color_attributes.get(color_attributes.ATTRIBUTE) is not None]
 
 
 def main(argv=None) -> int:
@@ -55,9 +50,7 @@ def main(argv=None) -> int:
     if not meshes:
         print(f"{args.blend}: no mesh carries '{color_attributes.ATTRIBUTE}' colours", file=sys.stderr)
         return 2
-    for o in scene.objects:
-        if o.type == "MESH":
-            o.hide_render = o not in meshes
+    use_bake_copies(True)
     for o in meshes:  # the bake operator takes selectable, visible objects
         o.hide_viewport = o.hide_select = False
         o.hide_set(False)
