@@ -110,7 +110,9 @@ class BoundProblem:
         state (``power_subproblem``), instead of the scene's; ``column_cache``: its influence factors'
         shared solves (variables.InfluenceFactors); ``library``: the terms of another problem on the same
         model with the same adaptation and emitters setting (a power subproblem's parent's: they depend
-        on nothing else, and building them takes ~3 ms on the conference room, a hop's ~3%)."""
+        on nothing else, and building them takes ~3 ms on the conference room, a hop's ~3%). Its
+        perception comes with it: with ``fixed`` adaptation the α frozen at the parent's start, so a
+        subproblem evaluates a design as its parent does."""
         if gradient not in GRADIENT_MODES:
             raise InputError(f"optimizer.gradient: '{gradient}' is not one of {', '.join(GRADIENT_MODES)}")
         self.model = model

@@ -141,9 +141,15 @@ def _trade(v, z: np.ndarray, z_best: np.ndarray, x: np.ndarray, i: int | None, j
     if v.lower[i] == v.lower[j] and v.upper[i] == v.upper[j]:
         z[i], z[j] = z_best[j], z_best[i]
     else:
-        xs = v.from_unit(z)
-        xs[i], xs[j] = x[j], x[i]
-        z[[i, j]] = np.clip(v.to_unit(xs)[[i, j]], 0.0, 1.0)
+        _set_values(z, v, [i, j], [x[j], x[i]])
+
+
+def _set_values(z: np.ndarray, v, indices: list[int], values) -> None:
+    """Variables ``indices`` of normalized ``z`` set to the (unnormalized) ``values``, each clipped to
+    [0, 1] of its range."""
+    xs = v.from_unit(z)
+    xs[indices] = values
+    z[indices] = np.clip(v.to_unit(xs)[indices], 0.0, 1.0)
 
 
 def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
@@ -229,9 +235,8 @@ def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
             _set_aim(z, v, k, uv)
             e = v.spots[k].exponent_index
             if e is not None:
-                x = v.from_unit(z)
-                x[e] = np.clip(_covering_exponent(axis, at[k], points, g.area_weight), v.lower[e], v.upper[e])
-                z[e] = np.clip(v.to_unit(x)[e], 0.0, 1.0)
+                _set_values(z, v, [e], [np.clip(_covering_exponent(axis, at[k], points, g.area_weight),
+                                                v.lower[e], v.upper[e])])
             if np.any(z != z_best):
                 out.append(z)
     return out
