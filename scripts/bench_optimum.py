@@ -216,6 +216,7 @@ def main() -> int:
             t1 = time.perf_counter()
             default = driver.optimize()
             seconds = time.perf_counter() - t1
+            problem = driver.problem  # the default's own model (its brightest sides recast: optimize/recast.py)
             if args.cross or args.cross_polish:
                 problems[seed], designs[seed] = problem, default.x
             row = {"study": name, "seed": seed, "elements": int(driver.model.elements.count),

@@ -153,7 +153,7 @@ def test_equal_bounds_are_refused_in_the_panels_words(addon):
 # a panel -> spec file -> fresh panel round trip; the rest is display, UI or last-result state. A new
 # property fails this test until it is classified.
 SCENE_STUDY = {"objective", "goals", "max_element_size", "rays_per_side", "method", "max_iterations",
-               "multi_start", "seed", "normalize_terms", "final_quality", "refine_error", "bake_mesh",
+               "multi_start", "recast_sides", "seed", "normalize_terms", "final_quality", "refine_error", "bake_mesh",
                "bake_max_error", "bake_attribute", "bake_display"}
 SCENE_NOT_STUDY = {"goal_index", "show_results_collection", "use_attribute_colors", "status", "result",
                    "result_plan", "backup"}
@@ -235,6 +235,7 @@ def test_export_import_round_trips_every_panel_setting(addon, tmp_path):
     w.power_weight, w.private_weight, w.private_sense, w.energy_weight = 0.7, 0.25, "MIN", 1.5
     props.max_element_size, props.rays_per_side, props.seed = 0.6, 48, 7
     props.method, props.max_iterations, props.multi_start, props.normalize_terms = "slsqp", 77, 2, False
+    props.recast_sides = 321
     props.final_quality, props.bake_mesh, props.bake_max_error = True, "BAKE_COPY", 0.05
     props.refine_error = 0.015
     props.bake_attribute, props.bake_display = "LIGHTING", True

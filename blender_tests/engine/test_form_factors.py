@@ -56,7 +56,7 @@ def coaxial_disks(r1, r2, h):
     return 0.5 * (X - np.sqrt(X * X - 4 * (R2 / R1) ** 2))
 
 
-def model_of(*meshes, rays=20000, size=10.0):
+def model_of(*meshes, rays=80000, size=10.0):
     return RadiosityModel(Scene(meshes=list(meshes)), Settings(max_element_size=size, rays_per_side=rays))
 
 
@@ -459,3 +459,21 @@ def test_piece_side_frames_are_orthonormal_frames_of_both_sides():
     a, b, n = got[0:3].astype(np.float64), got[3:6].astype(np.float64), got[6:9].astype(np.float64)
     np.testing.assert_allclose(np.cross(a.T, b.T), n.T, atol=1e-6)
     np.testing.assert_allclose(np.einsum("kn,kn->n", a, n), 0.0, atol=1e-6)
+
+
+def test_a_sides_rays_do_not_depend_on_which_other_sides_are_cast():
+    """A side's rays are its own (seeded by its block of side indices): the rows of any subset, in any
+    order, are the whole matrix's rows to the bit (a light that reaches more sides leaves the rows of
+    those it reached before as they were)."""
+    from radioptimization_addon.engine import form_factors as ff
+
+    model = closed_room(rays=16)
+    el = model.elements
+    full = ff.form_factors(el, model.caster, 64, seed=9)
+    rng = np.random.default_rng(1)
+    for sides in (np.sort(rng.choice(2 * el.count, 37, replace=False)), rng.permutation(2 * el.count)[:300],
+                  np.arange(el.count, 2 * el.count)):
+        part = ff.form_factors(el, model.caster, 64, seed=9, sides=sides)
+        assert (part != full[sides]).nnz == 0
+    other = ff.form_factors(el, model.caster, 64, seed=10, sides=np.arange(50))
+    assert (other != full[:50]).nnz > 0

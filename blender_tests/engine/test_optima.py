@@ -149,10 +149,12 @@ def test_slsqp_keeps_a_wall_cap_on_every_element(two_lamps):
         results[method] = result = optimize(problem, method=method, max_iterations=100)
         lux = illuminance_lx(two_lamps.element_values(result.solution.irradiance))
         walls = lux[two_lamps.elements.object_mask(["North Wall", "West Wall"]) & (two_lamps.primary >= 0)]
-        assert 450.0 * 0.99 <= walls.max() <= 450.0 * 1.001, (method, walls.max())
+        # within the 0.5% the augmented Lagrangian's rounds stop at (its reason says "goals met within
+        # 0.5%"; SLSQP, where it stalls, is finished by lbfgsb)
+        assert 450.0 * 0.99 <= walls.max() <= 450.0 * 1.005, (method, walls.max())
         assert result.feasible
     for method in ("slsqp", "sqp"):
-        assert results[method].variables[0].value == pytest.approx(results["lbfgsb"].variables[0].value, rel=2e-3)
+        assert results[method].variables[0].value == pytest.approx(results["lbfgsb"].variables[0].value, rel=5e-3)
 
 
 def emitter_room():
@@ -856,7 +858,10 @@ def test_the_default_ends_with_the_best_designs_hops_and_polishes_those_that_lig
     assert lamps_on(best.z, power) == (True, False)
     assert all(lamps_on(o.z, power) == (True, False) for o in seen["hopped"])
     assert seen["picked"] == [] and labels[-1] == "hops, other lamps"  # nothing to polish
-    assert result.x[0] == pytest.approx(optimum, rel=5e-3) and result.x[1] <= 1e-3 * optimum
+    # the Lamp alone, at the least power that meets the goal within the 1% a goal is met within (the best
+    # point an lbfgsb start crosses can be up to that far below the exact optimum)
+    assert result.x[0] == pytest.approx(optimum, rel=1e-2) and result.x[1] <= 1e-3 * optimum
+    assert result.feasible and result.goals[0].achieved >= 300.0 * 0.99
     # a pick by hand: the Corner alone at a power that meets the goal
     corner = problem.variables.to_unit(np.array([0.0, 100.0]))
     seen["extra"] = [_Outcome(0, "scan", (0, 100.0), np.array([0.0, 100.0]), 100.0, True, "", [], 0, 0, 0, corner)]
@@ -866,7 +871,7 @@ def test_the_default_ends_with_the_best_designs_hops_and_polishes_those_that_lig
     assert labels[-2:] == ["hops, other lamps", "polish, other lamps, round 1"]  # once: it did not overtake
     np.testing.assert_array_equal(stages[-1][1][0][1], corner)
     polished = again.start_designs[-1]
-    assert again.start_methods[-1] == "polish" and polished[0] == pytest.approx(optimum, rel=5e-3)
+    assert again.start_methods[-1] == "polish" and polished[0] == pytest.approx(optimum, rel=1e-2)
     assert again.objective == pytest.approx(min(again.start_objectives), rel=1e-9) and again.feasible
     assert again.objective == pytest.approx(result.objective, rel=1e-4)  # the same optimum
 

@@ -103,6 +103,8 @@ def _optimize_target(job):
 
         # On a cancel the optimizer returns the best design so far (result.cancelled).
         result = driver.optimize(on_iteration)
+        # the result's own model (its brightest sides recast: optimize/recast.py); the cache keeps the scene's
+        model = driver.model
         # after a cancel the best design so far still gets its colours (no more progress messages)
         quiet = (lambda kind, **data: None) if cancelled() else report
         corner, baked = _corner_colors(job, model, result.solution, quiet, result.state)

@@ -336,6 +336,7 @@ class RADIOPT_PT_settings(_Panel, bpy.types.Panel):
         col.prop(props, "method")
         col.prop(props, "max_iterations")
         col.prop(props, "multi_start")
+        col.prop(props, "recast_sides")
         col.prop(props, "normalize_terms")
         col.prop(props, "seed")
         layout.operator("radiopt.clear_results", icon="TRASH")

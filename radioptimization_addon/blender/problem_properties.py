@@ -96,7 +96,8 @@ _FIELD_WORDS = {
 _SETTING_WORDS = {"max_element_size": "Max Element Size", "rays_per_side": "Rays per Side", "seed": "Seed",
                   "final_quality": "Final Quality", "refine_error": "Refinement Bound",
                   "method": "Method", "max_iterations": "Max Iterations", "multi_start": "Starts",
-                  "normalize_terms": "Relative Weights", "max_elements": "Element Limit (preferences)",
+                  "recast_sides": "Recast Sides", "normalize_terms": "Relative Weights",
+                  "max_elements": "Element Limit (preferences)",
                   "threads": "Threads (preferences)"}
 _PATH = re.compile(r"\b(free|constraints|goals)\[(\d+)\](?:\.(\w+))?|\b(settings|optimizer)\.(\w+)")
 
@@ -260,7 +261,8 @@ def problem_from_scene(bscene, engine_scene) -> tuple[DesignProblem, list[int]]:
     goals, rows = design_goals(bscene, engine_scene)
     metres = float(props.max_element_size) * float(bscene.unit_settings.scale_length or 1.0)
     options = {"method": props.method, "max_iterations": int(props.max_iterations),
-               "multi_start": int(props.multi_start), "normalize_terms": bool(props.normalize_terms)}
+               "multi_start": int(props.multi_start), "normalize_terms": bool(props.normalize_terms),
+               "recast_sides": int(props.recast_sides)}
     problem = DesignProblem(
         free=tuple(free_variables(bscene, engine_scene)),
         terms=tuple(objective_terms(bscene)),
@@ -374,4 +376,5 @@ def problem_to_scene(bscene, problem: DesignProblem) -> None:
     props.method = options.method
     props.max_iterations = options.max_iterations
     props.multi_start = options.multi_start
+    props.recast_sides = options.recast_sides
     props.normalize_terms = options.normalize_terms

@@ -396,6 +396,11 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
     multi_start: IntProperty(name="Starts", default=2, min=_OPTIMIZER["multi_start"].lo,
                              max=_OPTIMIZER["multi_start"].hi, soft_max=32,
                              description="Optimize from this many starting points and keep the best")
+    recast_sides: IntProperty(name="Recast Sides", default=800, min=_OPTIMIZER["recast_sides"].lo,
+                              max=_OPTIMIZER["recast_sides"].hi, soft_max=5000,
+                              description="After the search, cast the form factors of the design's this many "
+                                          "brightest element sides again with 8192 rays each and polish the design "
+                                          "on that model (0: off)")
     seed: IntProperty(name="Seed", default=0, min=_RANGE["seed"].lo, max=_RANGE["seed"].hi,
                       description="Seed for ray sampling and multi-start")
     normalize_terms: BoolProperty(

@@ -72,9 +72,12 @@ def form_factors(
     radiosity.py); by default all 2N. ``frames``: piece_side_frames(elements), when the caller casts
     several rounds.
 
-    Chunks of sides are sampled, cast and tallied in a thread pool (numpy and Embree release the GIL);
-    each chunk has its own generator seeded by (seed, its first side), so the result does not depend on
-    scheduling.
+    Chunks of sides are sampled, cast and tallied in a thread pool (numpy and Embree release the GIL).
+    A chunk is the sides asked for within one block of ``RAYS_PER_CHUNK // rays_per_side`` consecutive
+    side indices; the block draws its generator's samples for all of its sides, seeded by (seed, block),
+    and each side takes its own: a side's rays depend on its index, the seed and the rays per side only,
+    not on scheduling nor on which other sides are cast (the light's reach rounds, a light added or moved
+    reaching other sides: the sides reached before keep their rays).
     """
     n = elements.count
     ns = 2 * n
@@ -86,7 +89,11 @@ def form_factors(
     pieces_total = len(elements.piece_normal32)
     eps = np.float32(ray_offset(elements))
     chunk = max(1, RAYS_PER_CHUNK // k)
-    starts = list(range(0, len(rows), chunk))
+    order = np.argsort(rows, kind="stable") if np.any(np.diff(rows) < 0) else None
+    ordered = rows if order is None else rows[order]
+    block = ordered // chunk
+    starts = [0, *(np.flatnonzero(np.diff(block)) + 1).tolist()]
+    ends = [*starts[1:], len(ordered)]
 
     def cast(sides, uv_origin, uv_direction):
         m = len(sides)
@@ -110,18 +117,24 @@ def form_factors(
         return _tally_hits(elements, caster, origins, dirs, m, k, dtype)
 
     def tally(index: int):
-        sides = rows[starts[index]:starts[index] + chunk]
-        rng = np.random.default_rng([seed, int(sides[0])])
+        sides = ordered[starts[index]:ends[index]]
+        first = int(block[starts[index]]) * chunk
+        rng = np.random.default_rng([seed, first // chunk])
         m = len(sides)
-        # Stratify origins and directions independently; strata are paired in random order.
-        uv_origin, uv_direction = (stratified_unit_square(rng, m, k, PERMUTATION_BANK),
-                                    stratified_unit_square(rng, m, k, PERMUTATION_BANK))
+        # Stratify origins and directions independently; strata are paired in random order. The block's
+        # every side is drawn (its sides not cast here too), so each side's samples are its own.
+        local = sides - first
+        uv_origin = stratified_unit_square(rng, chunk, k, PERMUTATION_BANK)
+        uv_direction = stratified_unit_square(rng, chunk, k, PERMUTATION_BANK)
+        if m < chunk:
+            uv_origin, uv_direction = uv_origin[local], uv_direction[local]
         # the chunk's rays cast in blocks: the same rays and tallies, a quarter of the arrays per thread
         step = max(1, RAYS_PER_BLOCK // k)
         parts = [cast(sides[a:a + step], uv_origin[a:a + step], uv_direction[a:a + step]) for a in range(0, m, step)]
         return tuple(np.concatenate(p) for p in zip(*parts, strict=True))
 
-    return _assemble(caster, tally, len(starts), ns, progress)
+    F = _assemble(caster, tally, len(starts), ns, progress)
+    return F if order is None else F[np.argsort(order)]
 
 
 def _tally_hits(elements: Elements, caster: RayCaster, origins, dirs, m: int, k: int, dtype):
@@ -170,6 +183,28 @@ def _assemble(caster: RayCaster, tally, chunks: int, columns: int, progress) -> 
         (np.concatenate([r[2] for r in results]), np.concatenate([r[1] for r in results]), indptr),
         shape=(len(row_counts), columns),
     )
+
+
+def with_rows_replaced(F: sp.csr_matrix, rows: np.ndarray, R: sp.csr_matrix, area: np.ndarray) -> sp.csr_matrix:
+    """F (S × S) with rows ``rows`` (distinct indices into its sides) replaced by the estimates R
+    (len(rows) × S), and those sides' *columns* in every other row by reciprocity, F_ji = F_ij A_i / A_j
+    (``area`` (S,) of each side): a row's rays reach a side i it rarely hits through a few counts, R's rows
+    cast many more; entries between two replaced rows are R's own. Rows keep their sums in expectation; a
+    row whose sum the exchange takes above 1 (a small side beside a large replaced one: one of R's counts is
+    a large share of its hemisphere) is scaled back to 1, as a hemisphere cannot see more than itself."""
+    S = F.shape[0]
+    replaced = np.zeros(S, dtype=bool)
+    replaced[rows] = True
+    keep = sp.diags((~replaced).astype(F.dtype))
+    R = R.tocoo()
+    i, j, f = np.asarray(rows)[R.row], R.col, R.data.astype(np.float64)
+    other = ~replaced[j]
+    ji = sp.csr_matrix((f[other] * area[i[other]] / area[j[other]], (j[other], i[other])), shape=(S, S))
+    out = (keep @ F @ keep + sp.csr_matrix((f, (i, j)), shape=(S, S)) + ji).tocsr()
+    total = np.asarray(out.sum(axis=1)).ravel()
+    out = (sp.diags(1.0 / np.maximum(total, 1.0)) @ out).tocsr().astype(F.dtype)
+    out.sort_indices()
+    return out
 
 
 def gather_matrix(

@@ -128,6 +128,7 @@ OPTIMIZER_RANGES = {
     "max_iterations": Range(int, 1, 100_000),
     "multi_start": Range(int, 1, 100),
     "workers": Range(int, 1, 256, none_allowed=True),  # processes for the starts; null: all cores
+    "recast_sides": Range(int, 0, 1_000_000),  # optimize/recast.py: the found design's brightest sides; 0: off
 }
 # Bakes (design.md §3 "Bakes"): which mesh gets the colours, the bake copy's error bound, and the
 # attribute made active (what the viewport shows and glTF exports as COLOR_0).
@@ -507,6 +508,7 @@ class OptimizerOptions:
     max_iterations: int = 200
     multi_start: int = 2
     workers: int | None = None  # all cores
+    recast_sides: int = 800  # method auto: the found design's sides cast again, then polished (optimize/recast.py)
     adapt_brightness: bool = True  # differentiate the adaptation level (perception.py)
     normalize_terms: bool = True  # divide each term's weight by its baseline scale (study.normalized_terms)
     perception_includes_emitters: bool = False  # the paper's all-element sums in the impression terms

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from scipy.linalg.blas import daxpy
 
 from .errors import LimitError
-from .form_factors import form_factors, piece_side_frames, ray_offset
+from .form_factors import form_factors, piece_side_frames, ray_offset, with_rows_replaced
 from .lights import Source, build_sources
 from .meshing import Elements, adjacency, build_elements, corner_interpolation, estimate_light_mesh
 from .photometry import illuminance_lx, luminance_cd_m2
@@ -27,6 +27,7 @@ from .scene import Scene
 from .solver import SolutionSpan, SolveInfo, Transport
 
 RAYS_SHARE = 0.95  # of the form-factor stage's progress: the rays' rounds (then assembly and the Transport)
+RECAST_SEED = 7  # added to the settings' seed for the rays of recast sides (with_sides_recast)
 
 
 @dataclass
@@ -230,6 +231,7 @@ class RadiosityModel:
         self.active = np.nonzero(reach)[0]
         self._lap("form_factors", t0)
         self.rays_cast = self.caster.rays_cast if self.caster else 0
+        self.recast_sides = np.zeros(0, dtype=np.int64)  # sides cast again with more rays (with_sides_recast)
         self.side_element = self.active % n if n else self.active
         self.side_is_back = self.active >= n
         self.form_factor_rowsum = np.asarray(F.sum(axis=1)).ravel()  # per active side: escape = 1 − rowsum
@@ -356,6 +358,34 @@ class RadiosityModel:
         F = sp.vstack(blocks, format="csr")[np.argsort(np.concatenate(rows))] if len(blocks) > 1 else blocks[0]
         del blocks
         return sp.csr_matrix((F.data, F.indices, F.indptr), shape=(len(active), len(active)))
+
+    def with_sides_recast(self, sides: np.ndarray, rays: int) -> RadiosityModel:
+        """A copy of this model whose form factors from ``sides`` (indices into the active sides) are cast
+        again with ``rays`` rays each, and whose form factors *to* them from every other side follow by
+        reciprocity (form_factors.with_rows_replaced). Everything else (mesh, rays' scene, direct light,
+        active sides and which side each element shows) is shared, so its solutions compare entry by entry
+        with this model's. A recast ray that hits a side this model left dark (no light reached it) is
+        lost, as the light it would carry there is. ``recast_sides`` records the sides."""
+        sides = np.unique(np.asarray(sides, dtype=np.int64))
+        out = object.__new__(RadiosityModel)
+        out.__dict__.update(self.__dict__)
+        out.seconds, out.cpu_seconds, out.warnings = dict(self.seconds), dict(self.cpu_seconds), list(self.warnings)
+        t0 = self._clock()
+        n, s = self.elements.count, self.settings
+        R = form_factors(self.elements, self.caster, rays, seed=s.seed + RECAST_SEED, sides=self.active[sides])
+        pos = np.full(2 * n, -1, dtype=np.int64)
+        pos[self.active] = np.arange(self.n_active)
+        R = R.tocoo()
+        hit = pos[R.col] >= 0
+        R = sp.csr_matrix((R.data[hit], (R.row[hit], pos[R.col[hit]])), shape=(len(sides), self.n_active))
+        F = with_rows_replaced(self.transport.F.matrix(), sides, R, self.elements.area[self.side_element])
+        out.transport = Transport(F, s.tolerance, s.max_iterations, threads=self.transport.F.threads)
+        out.form_factor_rowsum = np.asarray(F.sum(axis=1)).ravel()
+        out.form_factor_nnz = int(F.nnz)
+        out.rays_cast = self.rays_cast + len(sides) * int(rays)
+        out.recast_sides = sides
+        out._lap("recast", t0)
+        return out
 
     def _check_size(self, elements: int, pieces: int, sources: int, about: str) -> None:
         """Refuse a light mesh beyond settings.max_elements or beyond the memory available (one line each)."""

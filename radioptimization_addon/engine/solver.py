@@ -155,6 +155,10 @@ class RowBlocks:
             cache[key] = sub
         return sub
 
+    def matrix(self) -> sp.csr_matrix:
+        """The whole matrix again, from its blocks (a copy)."""
+        return self.blocks[0].copy() if len(self.blocks) == 1 else sp.vstack(self.blocks, format="csr")
+
     def __del__(self):
         if getattr(self, "pool", None) is not None:
             self.pool.shutdown(wait=False)

@@ -20,6 +20,7 @@ from .errors import InputError
 from .goals import BoundGoal
 from .objectives import PERCEPTUAL_TERMS, Measures, Objective, TermLibrary
 from .optimize import BoundProblem, OptimizationResult, build_problem, optimize
+from .optimize.recast import recast_and_polish
 from .perception import Perception
 from .photometry import LUMINOUS_EFFICACY, illuminance_lx
 from .problem import TASK_PRESETS, DesignProblem, ObjectiveTerm, check_scene, with_beam_bounds
@@ -213,12 +214,38 @@ class StudyDriver:
 
     def optimize(self, on_iteration=None) -> OptimizationResult:
         """``on_iteration(IterationInfo)`` per optimizer iteration (it may raise ``Cancelled`` to stop with
-        the best design so far)."""
+        the best design so far). Method auto with ``recast_sides`` then recasts the found design's
+        brightest sides and polishes it there (optimize/recast.py): the driver's model and problem become
+        that model's, and the baseline is solved again on it (its normalized weights stay the first
+        baseline's, so the objective is the one the search optimized)."""
         t0 = time.perf_counter()
         problem = self.problem if self.problem is not None else self.set_up()
-        result = optimize(problem, options=self.design.optimizer, seed=self.design.seed, callback=on_iteration)
+        options = self.design.optimizer
+        seen = [0]
+
+        def counted(info):
+            seen[0] = info.iteration
+            return on_iteration(info)
+
+        result = optimize(problem, options=options, seed=self.design.seed,
+                          callback=counted if on_iteration else None)
+        if options.method == "auto" and options.recast_sides and not result.cancelled:
+            self.problem, result = recast_and_polish(problem, result, options, on_iteration, seen[0])
+            self.model = self.problem.model
+            self._baseline_on_model()
         self.seconds["optimize"] = time.perf_counter() - t0
         return result
+
+    def _baseline_on_model(self) -> None:
+        """The baseline solved and summarized again on the driver's (recast) model, its objective in the
+        problem's normalized terms."""
+        model = self.model
+        self.baseline_solution = model.solve()
+        self.perception = Perception(model, self.design.optimizer.adaptation)
+        raw = summarize(model, self.baseline_solution, self.design, self.perception)
+        terms = self.problem.objective.terms
+        objective = float(Objective(terms).value(raw.terms)) if terms else 0.0
+        self.baseline = StateSummary(objective, raw.terms, raw.power_W, raw.goals)
 
     def study(self, result: OptimizationResult | None) -> Study:
         model = self.build_model()

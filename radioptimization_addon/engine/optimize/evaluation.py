@@ -188,6 +188,12 @@ class BoundProblem:
         return BoundProblem(self.model, free, **self._rebuild, shape=self.variables.state(x),
                             column_cache=column_cache, library=self.library)
 
+    def on_model(self, model: RadiosityModel) -> BoundProblem:
+        """This problem (variables, terms, goals, settings) bound to another model of the same scene and
+        mesh (optimize/recast.py: its form factors cast again); goal scales and start from that model."""
+        return BoundProblem(model, self.free, **self._rebuild, gradient=self.gradient_mode,
+                            use_influence=self.influence is not None and self.shape is None)
+
     def powers_of(self, x: np.ndarray, sub: BoundProblem) -> np.ndarray:
         """A power subproblem's design: design ``x``'s free powers in ``sub``'s variable order."""
         by_source = {k: float(x[i]) for i, k in self.variables.power_variables}

@@ -1,0 +1,139 @@
+"""The found design's own model (optimize/recast.py): its brightest sides' form factors cast again and
+the others' to them by reciprocity, and the design polished there."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from radioptimization_addon.engine import shapes
+from radioptimization_addon.engine.errors import InputError
+from radioptimization_addon.engine.form_factors import with_rows_replaced
+from radioptimization_addon.engine.optimize.recast import RECAST_STAGE, hot_sides
+from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
+from radioptimization_addon.engine.scene import PointLight, Scene
+from radioptimization_addon.engine.spec import parse_sections
+from radioptimization_addon.engine.study import StudyDriver
+
+
+def test_replaced_rows_and_their_columns_by_reciprocity():
+    rng = np.random.default_rng(4)
+    S = 9
+    F = sp.random(S, S, density=0.5, random_state=5, format="csr") * 0.1
+    area = rng.uniform(0.5, 2.0, S)
+    rows = np.array([2, 6])
+    R = sp.random(2, S, density=0.7, random_state=6, format="csr") * 0.1
+    out = with_rows_replaced(F.tocsr(), rows, R.tocsr(), area).toarray()
+    f, r = F.toarray(), R.toarray()
+    others = np.setdiff1d(np.arange(S), rows)
+    np.testing.assert_allclose(out[rows], r)  # the replaced rows are R's, among themselves too
+    for k, i in enumerate(rows):  # their columns in the other rows: F_ji = F_ij A_i / A_j
+        np.testing.assert_allclose(out[others, i], r[k, others] * area[i] / area[others])
+    keep = np.ix_(others, others)
+    np.testing.assert_allclose(out[keep], f[keep])  # the rest as it was
+
+
+def test_a_row_the_exchange_takes_above_one_is_scaled_back():
+    F = sp.csr_matrix(np.array([[0.0, 0.5, 0.0], [0.5, 0.0, 0.5], [0.0, 0.9, 0.0]]))
+    area = np.array([1.0, 10.0, 1.0])  # side 2 is small beside side 1
+    R = sp.csr_matrix(np.array([[0.2, 0.0, 0.2]]))  # side 1 recast: F_12 = 0.2 -> F_21 = 0.2 · 10 = 2
+    out = with_rows_replaced(F, np.array([1]), R, area).toarray()
+    assert out[2].sum() == pytest.approx(1.0)
+    assert out[0].sum() == pytest.approx(1.0)  # 0.2 · 10 = 2 -> scaled to 1 as well
+    np.testing.assert_allclose(out[1], [0.2, 0.0, 0.2])
+
+
+def lamp_room(rays):
+    """A closed room with a lamp 10 cm under the ceiling: a hot pool of light above it."""
+    room = shapes.box("Room", [0, 0, 0], [3, 3, 2.5], reflectance=0.7, inward=True)
+    scene = Scene(meshes=[room], point_lights=[PointLight("Lamp", (1.5, 1.5, 2.4), 100.0)])
+    return RadiosityModel(scene, Settings(max_element_size=0.25, rays_per_side=rays, seed=2))
+
+
+def test_recasting_the_hot_sides_brings_the_irradiance_near_a_model_cast_with_many_rays():
+    coarse, fine = lamp_room(8), lamp_room(1024)
+    assert np.array_equal(coarse.active, fine.active)
+    reflected = coarse.solve().radiosity - coarse.emission()
+    y = reflected[:, 1]
+    score = y * y * coarse.elements.area[coarse.side_element]
+    hot = np.argsort(-score)[:40]  # ~3% of the sides
+    recast = coarse.with_sides_recast(hot, 4096)
+    assert np.array_equal(recast.recast_sides, np.sort(hot)) and recast.n_active == coarse.n_active
+    assert coarse.recast_sides.size == 0
+
+    def indirect(model):
+        sol = model.solve()
+        return (sol.irradiance - sol.direct)[:, 1]
+
+    truth = indirect(fine)
+    err = {name: float(np.sqrt(np.mean((indirect(m) - truth) ** 2)) / truth.mean())
+           for name, m in (("coarse", coarse), ("recast", recast))}
+    assert err["recast"] < 0.75 * err["coarse"], err
+    # the closed room still reflects what it receives: Φ_B = ρ (Φ_direct + Φ_indirect)
+    sol = recast.solve()
+    area = recast.elements.area[recast.side_element]
+    assert float(sol.radiosity[:, 1] @ area) == pytest.approx(0.7 * float(sol.irradiance[:, 1] @ area), rel=1e-4)
+    assert recast.form_factor_rowsum.max() <= 1.0 + 1e-6
+
+
+FREE = [{"object": "Lamp", "variable": "power", "min": 0.0, "max": 400.0}]
+GOAL = [{"objects": ["Desk"], "quantity": "illuminance", "stat": "avg", "op": ">=", "value": 200.0}]
+TERMS = [{"term": "power", "sense": "min"}]
+
+
+def desk_room():
+    meshes = shapes.room_walls((3.0, 3.0, 2.5), 0.6)
+    meshes.append(shapes.rectangle("Desk", (1.5, 1.5, 0.75), (0.5, 0, 0), (0, 0.4, 0), 0.6))
+    return Scene(meshes=meshes, point_lights=[PointLight("Lamp", (1.5, 1.5, 2.3), 50.0)])
+
+
+@pytest.mark.parametrize("sides", [0, 60])
+def test_the_study_reports_the_design_polished_on_its_recast_model(sides):
+    design = parse_sections(FREE, TERMS, GOAL, optimizer={"recast_sides": sides, "workers": 1},
+                            settings={"max_element_size": 0.5, "rays_per_side": 32})
+    driver = StudyDriver(design, scene=desk_room())
+    built = driver.build_model()
+    seen = []
+    result = driver.optimize(lambda info: seen.append((info.iteration, info.stage, info.search_done)))
+    study = driver.study(result)
+    assert result.feasible
+    if not sides:
+        assert driver.model is built and "recast" not in result.best_method
+        return
+    model = driver.model
+    assert model is not built and study.model is model and len(model.recast_sides) == sides
+    assert model.n_active == built.n_active and "recast and polished" in result.best_method
+    assert result.start_methods[-1] == "polish" and result.starts >= 3
+    # the polish's iterations come last, as the search's last stage, counted on from the search's
+    last = [s for s in seen if s[1] == RECAST_STAGE]
+    assert last and seen[-len(last):] == last and all(s[2] == 1.0 for s in last)
+    counts = [s[0] for s in seen]
+    assert counts == sorted(counts) and len(set(counts)) == len(counts)
+    # least power for an average: the goal is met with equality on the model the study reports
+    lux = np.array([g.achieved for g in result.goals])
+    assert lux[0] == pytest.approx(200.0, rel=2e-3)
+    # the baseline is solved on the same model: the lamp's 50 W light its desk as that model says
+    from radioptimization_addon.engine.study import illuminance_lx
+    desk = model.elements.object_mask(["Desk"])
+    base = illuminance_lx(model.element_values(driver.baseline_solution.irradiance))[desk]
+    a = model.elements.area[desk]
+    assert float(base @ a / a.sum()) * result.x[0] / 50.0 == pytest.approx(200.0, rel=2e-3)
+
+
+def test_hot_sides_are_the_brightest_by_luminance_squared_times_area():
+    design = parse_sections(FREE, TERMS, GOAL, settings={"max_element_size": 0.5, "rays_per_side": 32})
+    driver = StudyDriver(design, scene=desk_room())
+    problem = driver.set_up()
+    sides = hot_sides(problem, problem.variables.initial, 25)
+    model = problem.model
+    y = problem.evaluate(problem.variables.initial).solution.radiosity[:, 1]
+    score = y * y * model.elements.area[model.side_element]
+    assert len(sides) == 25 and score[sides].min() >= np.sort(score)[-25]
+    # the lamp lights the ceiling above it most: it is among them
+    ceiling = np.nonzero(model.elements.object_mask(["Ceiling"])[model.side_element])[0]
+    assert np.intersect1d(sides, ceiling).size > 0
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, "many"])
+def test_the_spec_checks_recast_sides(value):
+    with pytest.raises(InputError, match="optimizer.recast_sides"):
+        parse_sections(FREE, TERMS, GOAL, optimizer={"recast_sides": value})
