@@ -102,7 +102,7 @@ def test_the_study_reports_the_design_polished_on_its_recast_model(sides):
     model = driver.model
     assert model is not built and study.model is model and len(model.recast_sides) == sides
     assert model.n_active == built.n_active and "recast and polished" in result.best_method
-    assert result.start_methods[-1] == "polish" and result.starts >= 3
+    assert result.start_methods[-1] == "polish" and result.starts >= 2
     # the polish's iterations come last, as the search's last stage, counted on from the search's
     last = [s for s in seen if s[1] == RECAST_STAGE]
     assert last and seen[-len(last):] == last and all(s[2] == 1.0 for s in last)
@@ -137,3 +137,17 @@ def test_hot_sides_are_the_brightest_by_luminance_squared_times_area():
 def test_the_spec_checks_recast_sides(value):
     with pytest.raises(InputError, match="optimizer.recast_sides"):
         parse_sections(FREE, TERMS, GOAL, optimizer={"recast_sides": value})
+
+
+def test_a_recast_that_would_not_fit_in_memory_keeps_the_searchs_result_and_says_so(monkeypatch):
+    from radioptimization_addon.engine.optimize import recast
+
+    monkeypatch.setattr(recast, "available_memory_gb", lambda: 1e-4)
+    design = parse_sections(FREE, TERMS, GOAL, optimizer={"workers": 1},
+                            settings={"max_element_size": 0.5, "rays_per_side": 32})
+    driver = StudyDriver(design, scene=desk_room())
+    built = driver.build_model()
+    result = driver.optimize()
+    assert driver.model is built and result.feasible and "recast" not in result.best_method
+    assert any("optimizer.recast_sides" in w and "GB" in w for w in result.warnings)
+    assert any("optimizer.recast_sides" in w for w in driver.study(result).warnings)

@@ -364,8 +364,8 @@ class RadiosityModel:
         again with ``rays`` rays each, and whose form factors *to* them from every other side follow by
         reciprocity (form_factors.with_rows_replaced). Everything else (mesh, rays' scene, direct light,
         active sides and which side each element shows) is shared, so its solutions compare entry by entry
-        with this model's. A recast ray that hits a side this model left dark (no light reached it) is
-        lost, as the light it would carry there is. ``recast_sides`` records the sides."""
+        with this model's. A recast ray that hits a side this model left dark (no light reached it)
+        counts for nothing. ``recast_sides`` records the sides."""
         sides = np.unique(np.asarray(sides, dtype=np.int64))
         out = object.__new__(RadiosityModel)
         out.__dict__.update(self.__dict__)

@@ -230,9 +230,10 @@ class StudyDriver:
         result = optimize(problem, options=options, seed=self.design.seed,
                           callback=counted if on_iteration else None)
         if options.method == "auto" and options.recast_sides and not result.cancelled:
-            self.problem, result = recast_and_polish(problem, result, options, on_iteration, seen[0])
-            self.model = self.problem.model
-            self._baseline_on_model()
+            recast, result = recast_and_polish(problem, result, options, on_iteration, seen[0])
+            if recast is not problem:  # (not when it would not fit in memory: the result says so)
+                self.problem, self.model = recast, recast.model
+                self._baseline_on_model()
         self.seconds["optimize"] = time.perf_counter() - t0
         return result
 

@@ -12,12 +12,17 @@ on its luminance-ratio cap as that model counts it, 4.96–5.43 as the other see
 So once the search has found its design, the sides that carry its light, the ``recast_sides`` active
 sides of largest Y²·A at that design (luminance Y of their radiosity, area A: the variance of what side
 i sends to every receiver together goes as B_i² A_i), are cast again with ``RECAST_RAYS`` rays each,
-and every other side's form factor to them follows by reciprocity (``RadiosityModel.with_sides_recast``,
-form_factors.with_rows_replaced). The design is then polished on that model as the search polishes
-(``POLISH_ITERATIONS`` of sqp, again while it gains ``REPOLISH_GAIN``, at most ``1 + REPOLISH_ROUNDS``
-rounds), and the result, its model and its problem are the refined ones: the study reports the design
-on the model that counts its own light best. The sides come from the design: from the sides nearest
-each light instead, the luminance ratio's noise across seeds was unchanged (README).
+and every other side's form factor *to* them follows by reciprocity from those rays
+(``RadiosityModel.with_sides_recast``, form_factors.with_rows_replaced). The design is then polished
+there once (``POLISH_ITERATIONS`` of sqp, as the search polishes), and the result, its model and its
+problem are the recast ones: the study reports the design on the model that counts its own light best.
+Measured on *private* (README): the designs score 1.0–5.7% better on two 1,024-ray models than the
+search's did, their luminance ratios within 1.5% of the cap there (the search's 2–8% under it). Only
+the columns recast (the recast sides' own rows kept at 128 rays: 0.6× the non-zeros), a fixed
+design's ratio spread less over five seeds' models (0.53% against 0.91%), but the designs scored
+0.4–1.1% worse on both 1,024-ray models; a polish repeated while it gained ended at the same designs
+to four digits, 1.5 s later. The sides come from the design: from the sides nearest each light
+instead, the ratio's spread was unchanged.
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ import numpy as np
 
 from ..photometry import luminance
 from ..problem import OptimizerOptions
+from ..radiosity import BYTES_PER_NONZERO, available_memory_gb
 from .evaluation import BoundProblem
-from .multistart import POLISH_ITERATIONS, REPOLISH_GAIN, REPOLISH_ROUNDS, OptimizationResult, optimize
+from .multistart import POLISH_ITERATIONS, OptimizationResult, optimize
 
 RECAST_RAYS = 8192  # rays per recast side (64× the default rays_per_side): 800 sides take ~1 s on 2 cores
 RECAST_STAGE = "recast model, polish"  # the polish's iterations' stage (IterationInfo.stage)
@@ -52,12 +58,17 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     its winning start stays the search's, with ``, recast and polished`` after its method. ``callback``
     gets the polish's iterations numbered on from ``iterations_seen`` (the last the search gave it)."""
     sides = hot_sides(problem, result.x, options.recast_sides)
-    refined = problem.on_model(problem.model.with_sides_recast(sides, RECAST_RAYS))
-    polish = replace(options, method="auto", multi_start=1, max_iterations=min(options.max_iterations,
-                                                                               POLISH_ITERATIONS))
-    z = refined.variables.to_unit(result.x)
-    runs = []
-
+    # the recast model's form factors and Transport sit beside this model's (the panel keeps it cached)
+    need = (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
+    available = available_memory_gb()
+    if available is not None and need > available:
+        return problem, replace(result, warnings=[*result.warnings, (
+            f"optimizer.recast_sides: the design's {len(sides)} brightest sides were not recast: that needs "
+            f"about {need:.1f} GB of memory, more than the {available:.1f} GB available; the result is the "
+            f"search's (lower recast_sides or close other programs)")])
+    recast = problem.on_model(problem.model.with_sides_recast(sides, RECAST_RAYS))
+    polish = replace(options, method="auto", multi_start=1,
+                     max_iterations=min(options.max_iterations, POLISH_ITERATIONS))
     seen = [iterations_seen]
 
     def report(info):
@@ -65,34 +76,26 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
         seen[0] += 1
         return callback(replace(info, iteration=seen[0], stage=RECAST_STAGE, search_done=1.0))
 
-    for round_index in range(1 + REPOLISH_ROUNDS):
-        run = optimize(refined, options=polish, plan=[("polish", z)], callback=report if callback else None)
-        runs.append(run)
-        z = refined.variables.to_unit(run.x)
-        if run.cancelled or run.iterations == 0:
-            break
-        if round_index and not (run.objective < runs[-2].objective - REPOLISH_GAIN * abs(runs[-2].objective)):
-            break
-    last = runs[-1]
-    return refined, replace(
-        last,
+    run = optimize(recast, options=polish, plan=[("polish", recast.variables.to_unit(result.x))],
+                   callback=report if callback else None)
+    return recast, replace(
+        run,
         method=result.method,
-        iterations=result.iterations + sum(r.iterations for r in runs),
-        history=list(result.history) + [h for r in runs for h in r.history],
-        reason=f"{result.reason}; recast {len(sides)} sides and polished ({len(runs)} rounds)",
-        evaluations=result.evaluations + sum(r.evaluations for r in runs),
-        gradient_evaluations=result.gradient_evaluations + sum(r.gradient_evaluations for r in runs),
-        seconds=result.seconds + sum(r.seconds for r in runs),
-        starts=result.starts + len(runs),
-        total_iterations=result.total_iterations + sum(r.total_iterations for r in runs),
-        baseline_objective=last.baseline_objective,
+        iterations=result.iterations + run.iterations,
+        history=list(result.history) + list(run.history),
+        reason=f"{result.reason}; {len(sides)} sides recast, polished: {run.reason}",
+        evaluations=result.evaluations + run.evaluations,
+        gradient_evaluations=result.gradient_evaluations + run.gradient_evaluations,
+        seconds=result.seconds + run.seconds,
+        starts=result.starts + 1,
+        total_iterations=result.total_iterations + run.total_iterations,
         best_start=result.best_start,
         best_method=f"{result.best_method}, recast and polished",
-        start_methods=list(result.start_methods) + ["polish"] * len(runs),
-        start_objectives=list(result.start_objectives) + [r.objective for r in runs],
-        start_designs=list(result.start_designs) + [r.x for r in runs],
-        start_iterations=list(result.start_iterations) + [r.iterations for r in runs],
-        start_evaluations=list(result.start_evaluations) + [r.evaluations for r in runs],
+        start_methods=[*result.start_methods, "polish"],
+        start_objectives=[*result.start_objectives, run.objective],
+        start_designs=[*result.start_designs, run.x],
+        start_iterations=[*result.start_iterations, run.iterations],
+        start_evaluations=[*result.start_evaluations, run.evaluations],
         workers=result.workers,
-        warnings=list(dict.fromkeys(result.warnings + last.warnings)),
+        warnings=list(dict.fromkeys(result.warnings + run.warnings)),
     )
