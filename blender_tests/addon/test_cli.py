@@ -77,6 +77,7 @@ def test_python_form_optimizes_writes_everything_and_leaves_the_input_alone(tmp_
     for key in ("iterations", "converged", "method", "history", "objective", "terms", "power_W"):
         assert key in r["result"], key
     assert r["result"]["starts"] == 1 and r["result"]["start"] == 0 and r["result"]["start_method"] == "lbfgsb"
+    assert r["result"]["recast_sides"] == 0 and r["result"]["recast_rays"] == 0  # lbfgsb: no recast stage
     obj = r["objects"]["Floor"]
     for key in ("area_m2", "radiosity_avg", "irradiance_avg", "illuminance_avg_lx", "illuminance_min_lx",
                 "illuminance_max_lx", "luminance_avg_cd_m2", "brightness_avg_bril"):
