@@ -123,7 +123,7 @@ def test_hot_sides_are_the_brightest_by_luminance_squared_times_area():
     design = parse_sections(FREE, TERMS, GOAL, settings={"max_element_size": 0.5, "rays_per_side": 32})
     driver = StudyDriver(design, scene=desk_room())
     problem = driver.set_up()
-    sides = hot_sides(problem, problem.variables.initial, 25)
+    sides = hot_sides(problem.model, problem.evaluate(problem.variables.initial).solution, 25)
     model = problem.model
     y = problem.evaluate(problem.variables.initial).solution.radiosity[:, 1]
     score = y * y * model.elements.area[model.side_element]

@@ -31,7 +31,6 @@ import numpy as np
 from ..engine import report as report_module
 from ..engine.blas_threads import one_blas_thread
 from ..engine.errors import InputError, one_line
-from ..engine.optimize.recast import RECAST_RAYS
 from ..engine.perception import Perception
 from ..engine.photometry import illuminance_lx
 from ..engine.problem import DesignProblem, check_scene
@@ -301,8 +300,7 @@ def _run(args, progress: Progress, input_path: Path, outputs: output_files.Outpu
                        start=int(r.best_start), start_method=r.best_method, starts=int(r.starts),
                        feasible=bool(r.feasible), unmet_goals=list(r.unmet_goals),
                        # the model the result is reported on: sides recast (optimize/recast.py), 0 if none
-                       recast_sides=int(len(model.recast_sides)),
-                       recast_rays=int(RECAST_RAYS) if len(model.recast_sides) else 0)
+                       recast_sides=int(len(model.recast_sides)), recast_rays=int(model.recast_rays))
         rep = report_module.build_report(
             input_name=input_path.name, blender_version=bpy.app.version_string, elements=model.elements.count,
             seconds=seconds, baseline=study.baseline.as_dict(), result=res,

@@ -118,8 +118,9 @@ def form_factors(
 
     def tally(index: int):
         sides = ordered[starts[index]:ends[index]]
-        first = int(block[starts[index]]) * chunk
-        rng = np.random.default_rng([seed, first // chunk])
+        b = int(block[starts[index]])
+        first = b * chunk
+        rng = np.random.default_rng([seed, b])
         m = len(sides)
         # Stratify origins and directions independently; strata are paired in random order. The block's
         # every side is drawn (its sides not cast here too), so each side's samples are its own.

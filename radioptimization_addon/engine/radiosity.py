@@ -232,6 +232,7 @@ class RadiosityModel:
         self._lap("form_factors", t0)
         self.rays_cast = self.caster.rays_cast if self.caster else 0
         self.recast_sides = np.zeros(0, dtype=np.int64)  # sides cast again with more rays (with_sides_recast)
+        self.recast_rays = 0  # ... and the rays each of them cast
         self.side_element = self.active % n if n else self.active
         self.side_is_back = self.active >= n
         self.form_factor_rowsum = np.asarray(F.sum(axis=1)).ravel()  # per active side: escape = 1 − rowsum
@@ -365,7 +366,7 @@ class RadiosityModel:
         reciprocity (form_factors.with_rows_replaced). Everything else (mesh, rays' scene, direct light,
         active sides and which side each element shows) is shared, so its solutions compare entry by entry
         with this model's. A recast ray that hits a side this model left dark (no light reached it)
-        counts for nothing. ``recast_sides`` records the sides."""
+        counts for nothing. ``recast_sides`` and ``recast_rays`` record the sides and their rays."""
         sides = np.unique(np.asarray(sides, dtype=np.int64))
         out = object.__new__(RadiosityModel)
         out.__dict__.update(self.__dict__)
@@ -383,7 +384,7 @@ class RadiosityModel:
         out.form_factor_rowsum = np.asarray(F.sum(axis=1)).ravel()
         out.form_factor_nnz = int(F.nnz)
         out.rays_cast = self.rays_cast + len(sides) * int(rays)
-        out.recast_sides = sides
+        out.recast_sides, out.recast_rays = sides, int(rays)
         out._lap("recast", t0)
         return out
 

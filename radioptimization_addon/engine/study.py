@@ -205,12 +205,16 @@ class StudyDriver:
             raise InputError("goals: no objective terms and no enabled constraints to optimize for")
         if self.baseline is None:
             self.solve_baseline()
-        raw = self.baseline
-        terms = normalized_terms(design, raw.terms)
+        terms = normalized_terms(design, self.baseline.terms)
         self.problem = build_problem(self.build_model(), design, terms=terms)
-        objective = float(Objective(terms).value(raw.terms)) if terms else 0.0
-        self.baseline = StateSummary(objective, raw.terms, raw.power_W, raw.goals)
+        self.baseline = self._in_problem_terms(self.baseline)
         return self.problem
+
+    def _in_problem_terms(self, raw: StateSummary) -> StateSummary:
+        """A baseline summary with its objective in the problem's (normalized) terms."""
+        terms = self.problem.objective.terms
+        objective = float(Objective(terms).value(raw.terms)) if terms else 0.0
+        return StateSummary(objective, raw.terms, raw.power_W, raw.goals)
 
     def optimize(self, on_iteration=None) -> OptimizationResult:
         """``on_iteration(IterationInfo)`` per optimizer iteration (it may raise ``Cancelled`` to stop with
@@ -233,20 +237,9 @@ class StudyDriver:
             recast, result = recast_and_polish(problem, result, options, on_iteration, seen[0])
             if recast is not problem:  # (not when it would not fit in memory: the result says so)
                 self.problem, self.model = recast, recast.model
-                self._baseline_on_model()
+                self.baseline = self._in_problem_terms(self.solve_baseline())  # on the recast model
         self.seconds["optimize"] = time.perf_counter() - t0
         return result
-
-    def _baseline_on_model(self) -> None:
-        """The baseline solved and summarized again on the driver's (recast) model, its objective in the
-        problem's normalized terms."""
-        model = self.model
-        self.baseline_solution = model.solve()
-        self.perception = Perception(model, self.design.optimizer.adaptation)
-        raw = summarize(model, self.baseline_solution, self.design, self.perception)
-        terms = self.problem.objective.terms
-        objective = float(Objective(terms).value(raw.terms)) if terms else 0.0
-        self.baseline = StateSummary(objective, raw.terms, raw.power_W, raw.goals)
 
     def study(self, result: OptimizationResult | None) -> Study:
         model = self.build_model()

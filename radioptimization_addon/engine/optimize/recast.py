@@ -33,7 +33,7 @@ import numpy as np
 
 from ..photometry import luminance
 from ..problem import OptimizerOptions
-from ..radiosity import BYTES_PER_NONZERO, available_memory_gb
+from ..radiosity import BYTES_PER_NONZERO, RadiosityModel, Solution, available_memory_gb
 from .evaluation import BoundProblem
 from .multistart import POLISH_ITERATIONS, OptimizationResult, optimize
 
@@ -41,11 +41,10 @@ RECAST_RAYS = 8192  # rays per recast side (64× the default rays_per_side): 800
 RECAST_STAGE = "recast model, polish"  # the polish's iterations' stage (IterationInfo.stage)
 
 
-def hot_sides(problem: BoundProblem, x: np.ndarray, count: int) -> np.ndarray:
-    """The ``count`` active sides of largest Y²·A at design ``x`` (indices into the model's active
+def hot_sides(model: RadiosityModel, solution: Solution, count: int) -> np.ndarray:
+    """The ``count`` active sides of largest Y²·A in a solution of ``model`` (indices into its active
     sides; fewer when fewer are lit)."""
-    model = problem.model
-    y = luminance(problem.evaluate(x).solution.radiosity)
+    y = luminance(solution.radiosity)
     score = y * y * model.elements.area[model.side_element]
     order = np.argsort(-score, kind="stable")[:count]
     return np.sort(order[score[order] > 0])
@@ -57,7 +56,7 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     result's bookkeeping (starts, iterations, evaluations, seconds) adds the polish's to the search's;
     its winning start stays the search's, with ``, recast and polished`` after its method. ``callback``
     gets the polish's iterations numbered on from ``iterations_seen`` (the last the search gave it)."""
-    sides = hot_sides(problem, result.x, options.recast_sides)
+    sides = hot_sides(problem.model, result.solution, options.recast_sides)
     # the recast model's form factors and Transport sit beside this model's (the panel keeps it cached)
     need = (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
     available = available_memory_gb()
