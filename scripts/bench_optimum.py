@@ -22,8 +22,9 @@ cores, spread ≤ 1%.
 per design, the spread of its objective over the models: the model's own noise at a fixed design (its
 direct-light samples and form-factor rays), which bounds how closely the defaults of different seeds can
 agree. ``--cross-polish`` polishes every seed's default design on every other seed's model, as method
-auto polishes (cross_polish): the best feasible of them is a reference found by other runs of this
-product on the same model, and each default's gap to it is printed (the wide search from random points
+auto polishes, and takes it through the recast stage there (cross_polish): the best feasible of them is
+a reference found by other runs of this product on the same model, and each default's gap to it is
+printed (the wide search from random points
 ends far from the conference room's defaults, so its gap says little there).
 """
 
@@ -48,6 +49,7 @@ import numpy as np  # noqa: E402
 
 from radioptimization_addon.engine.optimize import optimize  # noqa: E402
 from radioptimization_addon.engine.optimize.multistart import POLISH_ITERATIONS, REPOLISH_ROUNDS  # noqa: E402
+from radioptimization_addon.engine.optimize.recast import recast_and_polish  # noqa: E402
 from radioptimization_addon.engine.photometry import luminance  # noqa: E402
 from radioptimization_addon.engine.problem import OptimizerOptions  # noqa: E402
 from radioptimization_addon.engine.spec import parse_sections, parse_spec  # noqa: E402
@@ -153,12 +155,16 @@ def cross_evaluate(name: str, problems: dict, designs: dict) -> None:
 
 
 def cross_polish(name: str, problems: dict, designs: dict, options, rows: list[dict]) -> None:
-    """The reference of the issue's first target where a wide search falls short: on every seed's model,
-    every other seed's default design polished as method auto polishes (``POLISH_ITERATIONS`` of lbfgsb
-    from a stiff penalty, ``1 + REPOLISH_ROUNDS`` rounds, each from the last one's end; all of a model's in
-    one process pool). The best feasible of them and of the model's own default is "the best found by
-    other runs of this product"; each row gets it (``cross_best``, ``cross_from``: the seed whose design
-    it came from) and the default's gap to it (``cross_gap``), printed per seed."""
+    """The reference of the issue's first target where a wide search falls short: on every seed's model
+    (its search's, before the recast stage), every other seed's default design polished as method auto
+    polishes (``POLISH_ITERATIONS`` of sqp, ``1 + REPOLISH_ROUNDS`` rounds, each from the last one's end;
+    a round's designs in one process pool) and then through the recast stage as the default's own design
+    is (optimize/recast.py: the design's own brightest sides cast again, one polish there): what this
+    product reports for that design on that seed. The best feasible of them and of the model's own
+    default is "the best found by other runs of this product"; each row gets it (``cross_best``,
+    ``cross_from``: the seed whose design it came from) and the default's gap to it (``cross_gap``),
+    printed per seed. (Polished on the default's recast model instead, another design counts its own
+    bright pools with the search's rays and scores up to 2% better than on its own recast model.)"""
     for m, problem in problems.items():
         row = next(r for r in rows if r["study"] == name and r["seed"] == m)
         others = [s for s in designs if s != m]
@@ -166,15 +172,18 @@ def cross_polish(name: str, problems: dict, designs: dict, options, rows: list[d
         polish = replace(options, method="auto", multi_start=len(zs), max_iterations=POLISH_ITERATIONS)
         best, where = (row["default"], m) if row["feasible"] else (np.inf, None)
         t0 = time.perf_counter()
-        for _ in range(1 + REPOLISH_ROUNDS):
+        for _ in range(REPOLISH_ROUNDS):
             r = optimize(problem, options=polish, plan=[("polish", z) for z in zs])
             zs = [problem.variables.to_unit(x) for x in r.start_designs]
-            if r.feasible and r.objective < best:
-                best, where = r.objective, others[r.best_start]
+        for s, z in zip(others, zs, strict=True):
+            searched = optimize(problem, options=replace(polish, multi_start=1), plan=[("polish", z)])
+            _recast, reported = recast_and_polish(problem, searched, options)
+            if reported.feasible and reported.objective < best:
+                best, where = reported.objective, s
         gap = (row["default"] - best) / max(abs(best), 1e-12)
         row.update(cross_best=best, cross_from=where, cross_gap=gap)
-        print(f"{name:12s} seed {m} default {row['default']:.5g}; the other seeds' designs polished on its "
-              f"model: best {best:.5g} (seed {where}'s design; {time.perf_counter() - t0:.0f} s) "
+        print(f"{name:12s} seed {m} default {row['default']:.5g}; the other seeds' designs polished and recast "
+              f"on its model: best {best:.5g} (seed {where}'s design; {time.perf_counter() - t0:.0f} s) "
               f"gap {100 * gap:+.2f}%", flush=True)
 
 
@@ -205,7 +214,8 @@ def main() -> int:
           f"{OptimizerOptions().method}, {OptimizerOptions().multi_start} starts", flush=True)
     for name, scene_of, design in studies(args.studies):
         scene = scene_of()
-        problems, designs = {}, {}  # per seed: its problem and its default's x (--cross)
+        # per seed: its default's model (--cross), its search's model (--cross-polish) and its default's x
+        problems, searched, designs = {}, {}, {}
         for seed in args.seeds:
             d = design.with_settings(seed=seed)
             if args.workers is not None:
@@ -216,9 +226,9 @@ def main() -> int:
             t1 = time.perf_counter()
             default = driver.optimize()
             seconds = time.perf_counter() - t1
+            searched[seed], designs[seed] = problem, default.x  # the search's model (cross_polish)
             problem = driver.problem  # the default's own model (its brightest sides recast: optimize/recast.py)
-            if args.cross or args.cross_polish:
-                problems[seed], designs[seed] = problem, default.x
+            problems[seed] = problem
             row = {"study": name, "seed": seed, "elements": int(driver.model.elements.count),
                    "default": default.objective, "seconds": seconds, "setup_seconds": t1 - t0,
                    "feasible": default.feasible,
@@ -255,7 +265,7 @@ def main() -> int:
         if args.cross and len(problems) > 1:
             cross_evaluate(name, problems, designs)
         if args.cross_polish and len(problems) > 1:
-            cross_polish(name, problems, designs, d.optimizer, rows)
+            cross_polish(name, searched, designs, d.optimizer, rows)
             worst = max(r["cross_gap"] for r in rows if r["study"] == name)
             print(f"{name:12s} the default's largest gap to the other seeds' polished designs: "
                   f"{100 * worst:+.2f}%", flush=True)

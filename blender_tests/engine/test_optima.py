@@ -16,15 +16,19 @@ from radioptimization_addon.engine.errors import Cancelled, InputError
 from radioptimization_addon.engine.optimize import build_problem, multistart, optimize
 from radioptimization_addon.engine.optimize.hops import (
     EXPONENT_STEP,
+    all_hops,
     exponent_swaps,
     hop_plan,
+    lamp_swaps,
     lamps_on,
     mirror_hops,
+    substitution_hops,
     target_hops,
 )
 from radioptimization_addon.engine.optimize.multistart import (
     DISTINCT,
     SEARCH_CYCLES,
+    SEARCH_PASSES,
     _other_lamps,
     _Outcome,
     _run_start,
@@ -155,6 +159,45 @@ def test_slsqp_keeps_a_wall_cap_on_every_element(two_lamps):
         assert result.feasible
     for method in ("slsqp", "sqp"):
         assert results[method].variables[0].value == pytest.approx(results["lbfgsb"].variables[0].value, rel=5e-3)
+
+
+def test_an_slsqp_stall_on_rows_linear_in_the_design_gets_another_round_before_lbfgsb(two_lamps, monkeypatch):
+    """An SLSQP round that stalls (status 8) outside an element-by-element goal: on a power-only problem
+    (its rows linear in the design: a hop's powers) the violated rows join the set and SLSQP runs again,
+    and that round meets the goal; with a reflectance free too (rows that are adjoint gradients) the
+    start is handed to L-BFGS-B at once. The first round's stall is made by hand, at its start point."""
+    from scipy.optimize import OptimizeResult
+
+    from radioptimization_addon.engine.optimize import constrained
+
+    solve, handed = constrained._solve, []
+
+    def stalled_once(run, z0, rows):
+        if not stalled_once.done:
+            stalled_once.done = True
+            return OptimizeResult(x=np.array(z0), status=8, success=False, message="stalled (by hand)")
+        return solve(run, z0, rows)
+
+    def lbfgsb(run, z):
+        handed.append(run.method)
+        return np.asarray(z), False, "handed over"
+
+    monkeypatch.setattr(constrained, "_solve", stalled_once)
+    monkeypatch.setattr(constrained.penalty, "lbfgsb", lbfgsb)
+    powers = [{"object": "Lamp", "variable": "power", "max": 1000.0},
+              {"object": "Corner", "variable": "power", "max": 1000.0}]
+    # twice the desk's least illuminance at the start (the scene's 100 W each): the start misses the goal
+    needed = 2.0 * 100.0 * desk_min_lux_per_watt(two_lamps)
+    goal = {**DESK_GOAL, "value": needed}
+    for free, linear in ((powers, True), (powers + [{"object": "Desk", "variable": "reflectance"}], False)):
+        stalled_once.done = False
+        problem = problem_of(two_lamps, free, LEAST_POWER, [goal])
+        result = optimize(problem, method="slsqp", max_iterations=100)
+        if linear:
+            assert handed == [] and result.feasible and "handed over" not in result.reason
+            assert result.goals[0].achieved >= needed * 0.99
+        else:
+            assert handed == ["slsqp"] and "finished by lbfgsb: handed over" in result.reason
 
 
 def emitter_room():
@@ -692,6 +735,54 @@ def test_two_spots_exchange_their_beams_mirrored_through_the_plane_between_them(
     assert mirror_hops(problem, z) == []
 
 
+def spots_and_lamps():
+    """two_spots' pair (mirror images about x = 1.5) with four lamps, free in power: a pair at mirror
+    images (West Lamp, East Lamp), one on the plane (Middle) and one without an image (Corner)."""
+    spots = [SpotLight("West", (0.5, 1.5, 2.3), (0.5, 0.0, -1.0), flux=5.0, exponent=8.0),
+             SpotLight("East", (2.5, 1.5, 2.3), (-0.5, 0.0, -1.0), flux=5.0, exponent=8.0)]
+    lamps = [PointLight("West Lamp", (0.8, 1.0, 2.3), 50.0), PointLight("East Lamp", (2.2, 1.0, 2.3), 50.0),
+             PointLight("Middle", (1.5, 2.5, 2.3), 50.0), PointLight("Corner", (0.3, 2.7, 2.3), 50.0)]
+    model = RadiosityModel(office(lamps, spots), Settings(max_element_size=0.5, rays_per_side=4))
+    free = [{"object": name, "variable": "power", "max": 100.0}
+            for name in ("West Lamp", "East Lamp", "Middle", "Corner")]
+    free += [{"object": name, "variable": var, **({"min": 1, "max": 60} if var == "exponent" else {})}
+             for name in ("West", "East") for var in ("power", "direction", "exponent")]
+    return problem_of(model, free, [{"term": "clear", "sense": "max"}])
+
+
+def test_the_whole_design_mirrors_with_its_lamps_and_a_lamps_light_moves_to_another_fixture():
+    """mirror_hops' second hop: the spots' exchange with every lamp's power moved to the lamp at its
+    mirror image (a lamp on the plane or without an image keeps its own); lamp_swaps: each lamp that is
+    on trades powers with each that is off (the spots' own powers are not lamps)."""
+    problem = spots_and_lamps()
+    v = problem.variables
+    lamp = {problem.model.sources[k].name: i for i, k in v.power_variables}
+    z = np.random.default_rng(4).uniform(0.3, 0.7, v.size)
+    spots_only, whole = mirror_hops(problem, z)
+    moved = [lamp[name] for name in ("West Lamp", "East Lamp")]
+    kept = [lamp[name] for name in ("Middle", "Corner")]
+    np.testing.assert_array_equal(whole[moved], z[moved[::-1]])
+    np.testing.assert_array_equal(whole[kept], z[kept])
+    np.testing.assert_array_equal(spots_only[moved + kept], z[moved + kept])  # the first: the spots alone
+    rest = np.ones(v.size, dtype=bool)
+    rest[moved] = False
+    np.testing.assert_array_equal(whole[rest], spots_only[rest])
+    z[moved] = 0.6  # lamps already symmetric: the whole mirror is the spots' alone, no second hop
+    assert len(mirror_hops(problem, z)) == 1
+    # lamp swaps: West Lamp on, the others off (Corner below SWITCH_OFF), the spots' powers on
+    z[list(lamp.values())] = 0.5
+    z[[lamp["East Lamp"], lamp["Middle"]]] = 0.0
+    z[lamp["Corner"]] = 0.005
+    swaps = lamp_swaps(problem, z)
+    assert len(swaps) == 3
+    for hop, other in zip(swaps, ("East Lamp", "Middle", "Corner"), strict=True):
+        changed = {lamp["West Lamp"], lamp[other]}
+        assert set(np.nonzero(hop != z)[0]) == changed
+        assert hop[lamp[other]] == 0.5 and hop[lamp["West Lamp"]] == z[lamp[other]]
+    z[kept + moved] = 0.5
+    assert lamp_swaps(problem, z) == []  # every lamp on: no fixture to move the light to
+
+
 def test_two_spots_trade_beam_widths_with_their_aims_held():
     problem = two_spots()
     v = problem.variables
@@ -765,6 +856,84 @@ def test_a_target_hop_points_a_spot_at_the_centre_of_a_lit_goal_with_a_beam_as_w
     side = away.variables.spots[2]
     held = slice(side.direction_index, side.direction_index + 2)
     assert np.array_equal(only[held], z[held])  # Side's aim held: the hop is Over's
+
+
+def test_a_substitution_switches_a_lamp_off_while_a_spot_widens_narrows_or_turns_onto_the_task():
+    """substitution_hops: each lamp that is on switched off, and with it each spot with a free exponent
+    SUBSTITUTION_STEPS exponent steps wider or narrower (clipped to its range; a step that stays at the
+    range's edge is no hop), then each of target_hops from the design with the lamp off; a spot's own
+    power is not a lamp, and a lamp that is off makes no hop."""
+    spots = [SpotLight("Over", (1.5, 1.5, 2.3), (0.3, 0.0, -1.0), flux=5.0, exponent=8.0),
+             SpotLight("Side", (0.4, 1.5, 2.3), (0.5, 0.0, -1.0), flux=5.0, exponent=8.0)]
+    model = RadiosityModel(office([PointLight("Lamp", (2.5, 2.5, 2.3), 50.0)], spots),
+                           Settings(max_element_size=0.5, rays_per_side=4))
+    free = [{"object": "Lamp", "variable": "power"},
+            {"object": "Over", "variable": "power", "max": 20}, {"object": "Over", "variable": "direction"},
+            {"object": "Over", "variable": "exponent", "min": 1, "max": 60},
+            {"object": "Side", "variable": "direction"}]
+    p = problem_of(model, free, LEAST_POWER, [DESK_GOAL])
+    v = p.variables
+    (lamp,) = [i for i, k in v.power_variables if k not in v.spots]
+    e = v.spots[1].exponent_index
+    z = np.full(v.size, 0.4)
+    hops = substitution_hops(p, z)
+    off = z.copy()
+    off[lamp] = 0.0
+    targets = target_hops(p, off)
+    assert len(targets) == 2 and len(hops) == 4 + 2
+    np.testing.assert_allclose([h[e] for h in hops[:4]], [0.0, 0.4 - 2 * EXPONENT_STEP, 0.4 + 2 * EXPONENT_STEP,
+                                                           0.4 + 3 * EXPONENT_STEP], atol=1e-12)
+    for h in hops[:4]:  # the lamp off and the exponent moved, nothing else
+        assert set(np.nonzero(h != z)[0]) == {lamp, e}
+    for h, t in zip(hops[4:], targets, strict=True):
+        np.testing.assert_array_equal(h, t)
+        assert h[lamp] == 0.0
+    # an exponent at its range's edge: the steps past it are no hop
+    z[e] = 0.0
+    assert len(substitution_hops(p, z)) == 2 + 2
+    # the lamp off (below SWITCH_OFF): nothing to substitute
+    z[lamp] = 0.005
+    assert substitution_hops(p, z) == []
+
+
+def test_a_last_stage_that_gains_starts_another_pass_of_cycles_and_last_stage(two_lamps, monkeypatch):
+    """When stage 4's polishes beat the best design by more than REPOLISH_GAIN, the search runs its cycles
+    (numbered on) and stage 4 again from the new best, at most SEARCH_PASSES passes; the share of the
+    plan done rises through them. Least power on the two-lamp office, stage 4's pick made by hand (the
+    Corner alone), and its polish's objective lowered on the way back, so that it gains."""
+    stages = []
+    run = _Starts.run
+
+    def recorded(self, starts, outcomes, stage=None):
+        stages.append(stage)
+        cancelled = run(self, starts, outcomes, stage)
+        if stage and stage[0].startswith("polish, other lamps"):
+            for o in outcomes[-len(starts):]:  # a polish that won by far
+                o.objective -= 1e3
+                o.rank = (o.rank[0], o.rank[1] - 1e3)
+        return cancelled
+
+    free = [{"object": name, "variable": "power", "min": 0, "max": 100} for name in ("Lamp", "Corner")]
+    design = parse_sections(free, LEAST_POWER, [DESK_GOAL], optimizer={"workers": 1})
+    problem = build_problem(two_lamps, design)
+    corner = np.array([0.0, 100.0])
+
+    def picks(hopped, best, power, count):
+        return [_Outcome(0, "scan", (0, 100.0), corner, 100.0, True, "", [], 0, 0, 0,
+                         problem.variables.to_unit(corner))]
+
+    monkeypatch.setattr(_Starts, "run", recorded)
+    monkeypatch.setattr(multistart, "_other_lamps", picks)
+    optimize(problem, options=design.optimizer)
+    labels = [stage[0] for stage in stages if stage]
+    last_stages = [label for label in labels if label.startswith("hops, other lamps")]
+    assert last_stages == ["hops, other lamps"] + [f"hops, other lamps (pass {k})"
+                                                   for k in range(2, SEARCH_PASSES + 1)]
+    after = labels[labels.index("hops, other lamps") + 1:]
+    next_hops = next(label for label in after if label.startswith("hops, cycle"))
+    assert next_hops == f"hops, cycle {SEARCH_CYCLES + 1}, round 1"  # the second pass's first cycle
+    shares = [stage[1] for stage in stages if stage]
+    assert shares == sorted(shares) and shares[-1] < 1.0
 
 
 def test_a_polish_is_sqp_and_reaches_the_least_power_from_a_met_design():
@@ -848,7 +1017,9 @@ def test_the_default_ends_with_the_best_designs_hops_and_polishes_those_that_lig
     assert all(label.startswith(("first", "hops, cycle", "polish, cycle")) for label in labels[:k])
     best = seen["best"]
     assert best is min(seen["before"], key=lambda o: (o.rank, o.index))
-    moves = hop_plan(best.z, problem.variables.names)  # two lamps: no spot to mirror or trade
+    # two lamps: hop_plan's and a lamp swap (no spot to mirror, trade or substitute)
+    moves = all_hops(problem, best.z) + substitution_hops(problem, best.z)
+    assert len(moves) == len(hop_plan(best.z, problem.variables.names)) + 1
     assert len(seen["hopped"]) == len(moves) and all(o.method == "scan" for o in seen["hopped"])
     earlier = [z0 for _, starts in stages[:k] for method, z0 in starts if method == "scan"]
     ran = [z0 for _, z0 in stages[k][1]]

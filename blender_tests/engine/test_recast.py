@@ -151,3 +151,45 @@ def test_a_recast_that_would_not_fit_in_memory_keeps_the_searchs_result_and_says
     assert driver.model is built and result.feasible and "recast" not in result.best_method
     assert any("optimizer.recast_sides" in w and "GB" in w for w in result.warnings)
     assert any("optimizer.recast_sides" in w for w in driver.study(result).warnings)
+
+
+def test_the_runner_up_is_the_searchs_best_feasible_start_in_another_basin_near_the_best():
+    """runner_up: by objective, the first finished start more than DISTINCT from the result's design whose
+    design meets every goal, if its objective is within RUNNER_UP_WITHIN of the result's."""
+    from types import SimpleNamespace
+
+    from radioptimization_addon.engine.optimize.recast import RUNNER_UP_WITHIN, runner_up
+
+    design = parse_sections(FREE, TERMS, GOAL, settings={"max_element_size": 0.5, "rays_per_side": 32})
+    problem = StudyDriver(design, scene=desk_room()).set_up()
+    assert problem.evaluate(np.array([300.0])).goals_met and not problem.evaluate(np.array([1.0])).goals_met
+
+    def result(objectives):
+        designs = [np.array([w]) for w in (105.0, 1.0, 300.0, 400.0)]  # the same basin, unmet, two others
+        return SimpleNamespace(x=np.array([100.0]), objective=100.0, start_objectives=objectives,
+                               start_designs=designs)
+
+    assert runner_up(problem, result([100.5, 50.0, 102.0, 103.0])) == 2
+    assert runner_up(problem, result([100.5, 50.0, 104.0, 103.0])) == 3
+    beyond = 100.0 * (1.0 + RUNNER_UP_WITHIN) + 1.0
+    assert runner_up(problem, result([100.5, 50.0, beyond, beyond + 1.0])) is None
+
+
+def test_the_runner_up_is_recast_and_polished_too_and_the_better_kept(monkeypatch):
+    """With a runner-up (here start 0, by hand), both designs are polished on their own recast models;
+    the result is the better of the two and names the start it came from."""
+    from radioptimization_addon.engine.optimize import recast
+
+    monkeypatch.setattr(recast, "runner_up", lambda problem, result: 0)
+    design = parse_sections(FREE, TERMS, GOAL, optimizer={"workers": 1},
+                            settings={"max_element_size": 0.5, "rays_per_side": 32})
+    driver = StudyDriver(design, scene=desk_room())
+    problem = driver.set_up()
+    searched = recast.optimize(problem, options=design.optimizer)
+    result = driver.optimize()
+    assert result.starts == searched.starts + 2 and result.start_methods[-2:] == ["polish", "polish"]
+    assert result.objective == pytest.approx(min(result.start_objectives[-2:]), rel=1e-12) and result.feasible
+    won = int(np.argmin(result.start_objectives[-2:]))
+    assert result.best_start == (searched.best_start, 0)[won]
+    assert ("(runner-up)" in result.best_method) == (won == 1 and searched.best_start != 0)
+    assert len(driver.model.recast_sides) > 0

@@ -172,7 +172,10 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
         if label == "first starts":
             return (0, 0, 0)
         kind, cycle, *round_ = label.split(", ")
-        number = SEARCH_CYCLES + 1 if cycle == "other lamps" else int(cycle.split()[1])
+        if cycle.startswith("other lamps"):  # "other lamps", "other lamps (pass 2)": each pass's last slot
+            number = (SEARCH_CYCLES + 1) * (int(cycle.split()[-1].rstrip(")")) if "pass" in cycle else 1)
+        else:  # cycle c of pass (c - 1) // SEARCH_CYCLES, after that many passes' last slots
+            number = int(cycle.split()[1]) + (int(cycle.split()[1]) - 1) // SEARCH_CYCLES
         return (number, 0 if kind == "hops" else 1, int(round_[0].split()[1]) if round_ else 0)
 
     keys = [planned(label) for label in stages]

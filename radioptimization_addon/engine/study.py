@@ -219,9 +219,10 @@ class StudyDriver:
     def optimize(self, on_iteration=None) -> OptimizationResult:
         """``on_iteration(IterationInfo)`` per optimizer iteration (it may raise ``Cancelled`` to stop with
         the best design so far). Method auto with ``recast_sides`` then recasts the found design's
-        brightest sides and polishes it there (optimize/recast.py): the driver's model and problem become
-        that model's, and the baseline is solved again on it (its normalized weights stay the first
-        baseline's, so the objective is the one the search optimized)."""
+        brightest sides and polishes it there, and the same for the search's runner-up in another basin
+        (optimize/recast.py): the driver's model and problem become the better one's, and the baseline is
+        solved again on that model (its normalized weights stay the first baseline's, so the objective is
+        the one the search optimized)."""
         t0 = time.perf_counter()
         problem = self.problem if self.problem is not None else self.set_up()
         options = self.design.optimizer

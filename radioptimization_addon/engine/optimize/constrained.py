@@ -111,6 +111,8 @@ def constrained(run, z0):
     active: list[np.ndarray | None] = [None] * p.n_goals
     z = z0
     res = None
+    # goals whose every row is linear in the design (a power subproblem: multistart.py's hops)
+    linear = all(p.element_constraint_jacobian(j) is not None for j, e in enumerate(elementwise) if e)
     for _round in range(ACTIVE_ROUNDS):
         ev = p.evaluate(run.x_of(z))
         active = [
@@ -123,10 +125,15 @@ def constrained(run, z0):
         ev = p.evaluate(run.x_of(z))
         violated = any(np.any(g.element_constraints(ev.measures) > VIOLATED)
                        for g, e in zip(p.goals, elementwise, strict=True) if e)
-        if violated and run.method == "slsqp" and res.status == 8 and run.start_iterations < run.max_iterations:
+        if (violated and run.method == "slsqp" and res.status == 8 and run.start_iterations < run.max_iterations
+                and not (linear and _round < ACTIVE_ROUNDS - 1)):
             # SLSQP stalled outside the goals: its line search finds no descent from there, even with no
             # objective (measured with scipy 1.18 when a round's new rows start 16% violated). L-BFGS-B's
             # element-wise augmented Lagrangian finishes the start from that point, and the reason says so.
+            # Rows linear in the design (a hop's powers) first get the rounds left: the violated rows join
+            # the set and SLSQP starts again (measured on the conference room's *private*, seed 0: the 12
+            # hops of a default run that stalled took 4.3 s so against 10.4 s with L-BFGS-B at once, 10 of
+            # them to the same objective within 0.5%, the others within 4%).
             z, converged, reason = penalty.lbfgsb(run, z)
             return z, converged, f"SLSQP stalled outside the goals ({res.message}); finished by lbfgsb: {reason}"
         if not violated or run.start_iterations >= run.max_iterations:

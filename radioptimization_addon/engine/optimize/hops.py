@@ -34,6 +34,24 @@ as a wide beam and three polishes reached the one-lamp family, −4.638 and −4
 or exponent step makes, since the spot must turn onto the table and widen at once, and only then can a
 lamp go off.
 
+``mirror_hops`` also makes the whole design's mirror image: the spots' exchange with every lamp's power
+moved to the lamp at its mirror image (within ``MIRROR_TOLERANCE``). The conference room is symmetric
+about the plane between its spots, and its *private* designs come in mirror pairs: lamp 2 with the east
+spot up into the ceiling beside its pool and the west spot down on the table, or lamp 1 with the west
+spot up and the east one down. The spots' exchange alone left the lamp where it was and led nowhere;
+measured at seed 0, the search ended at −4.6871 (lamp 1) without the whole mirror, at −4.8145 (lamp 2)
+with it (on the recast model the first is the better: recast.py's runner-up).
+
+``lamp_swaps`` moves the light to another fixture: each lamp that is on and each that is off trade
+powers, a move the power re-solve of a switch-off hop makes only when its SLSQP happens to reach it.
+
+``substitution_hops`` (multistart.py's stage 4 alone) switch a lamp off while a spot takes its place: each
+spot's beam ``SUBSTITUTION_STEPS`` exponent steps wider or narrower, or pointed at the task as
+``target_hops`` point it. Measured on *private*, seed 3: the search ended with two lamps at the
+ceiling's cap (−4.2066); a lamp switched off came back on when the powers were solved again, one
+exponent step with it went back too, and with the east spot's beam two steps wider the polishes
+reached the one-lamp family (−4.5200).
+
 At every hop the powers are then solved again (multistart.py, ``_scan_start``).
 """
 
@@ -45,7 +63,9 @@ import numpy as np
 # an exponent's step (normalized, on its log scale)
 AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
 SWITCH_OFF = 0.01
+MIRROR_TOLERANCE = 0.05  # m: a lamp within this of another's mirror image is its image (mirror_hops)
 EXPONENT_STEP = 0.15
+SUBSTITUTION_STEPS = (-3, -2, 2, 3)  # substitution_hops: a spot's exponent steps while a lamp goes off
 
 
 def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
@@ -55,10 +75,31 @@ def lamps_on(z: np.ndarray, power: np.ndarray) -> tuple:
 
 
 def all_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
-    """Every hop from a design, in this order: ``hop_plan``'s, ``mirror_hops``', ``exponent_swaps``',
-    ``target_hops``'."""
-    return (hop_plan(z_best, problem.variables.names) + mirror_hops(problem, z_best)
+    """Every hop from a design, in this order: ``hop_plan``'s, ``lamp_swaps``', ``mirror_hops``',
+    ``exponent_swaps``', ``target_hops``'."""
+    return (hop_plan(z_best, problem.variables.names) + lamp_swaps(problem, z_best) + mirror_hops(problem, z_best)
             + exponent_swaps(problem, z_best) + target_hops(problem, z_best))
+
+
+def _lamps(v) -> list[int]:
+    """The free powers (variable indices) of the sources that are not the problem's spots: its lamps."""
+    return [i for i, k in v.power_variables if k not in v.spots]
+
+
+def lamp_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Each lamp that is on (above ``SWITCH_OFF``) and each lamp that is off trade powers: the light moved
+    to another fixture (module docstring)."""
+    v = problem.variables
+    x = v.from_unit(z_best)
+    lamps = _lamps(v)
+    out = []
+    for i in lamps:
+        for j in lamps:
+            if z_best[i] > SWITCH_OFF >= z_best[j]:
+                z = z_best.copy()
+                _trade(v, z, z_best, x, i, j)
+                out.append(z)
+    return out
 
 
 def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarray]:
@@ -155,7 +196,9 @@ def _set_values(z: np.ndarray, v, indices: list[int], values) -> None:
 def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     """Each free-aimed spot and its nearest free-aimed spot exchange their beams, each mirrored through
     the plane that bisects the two (the plane that maps one spot's position onto the other's), with
-    their exponents and powers (module docstring); a pair whose mirrored axes leave a range is skipped."""
+    their exponents and powers (module docstring), and after each such hop the whole design mirrored with
+    its lamps (``_mirrored_lamps``) where that moves a lamp's power; a pair whose mirrored axes leave a
+    range is skipped."""
     v = problem.variables
     x = v.from_unit(z_best)
     power_of = {k: i for i, k in v.power_variables}
@@ -175,7 +218,28 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
         _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
         _trade(v, z, z_best, x, power_of.get(a), power_of.get(b))
         out.append(z)
+        whole = _mirrored_lamps(problem, z, x, power_of, (at[a] + at[b]) / 2.0, n)
+        if whole is not None:
+            out.append(whole)
     return out
+
+
+def _mirrored_lamps(problem, z: np.ndarray, x: np.ndarray, power_of: dict, centre: np.ndarray,
+                    n: np.ndarray) -> np.ndarray | None:
+    """``z`` (a mirror hop) with every free lamp's power (a source that is not one of the problem's spots)
+    moved to the free lamp at its mirror image through the plane (``centre``, normal ``n``), within
+    ``MIRROR_TOLERANCE``: the whole design mirrored. None when no lamp has an image or the powers do
+    not change."""
+    v = problem.variables
+    lamps = [k for k in power_of if k not in v.spots]
+    at = _positions(problem, lamps)
+    out = z.copy()
+    for k in lamps:
+        image = at[k] - 2.0 * ((at[k] - centre) @ n) * n
+        partner = [j for j in lamps if np.linalg.norm(at[j] - image) <= MIRROR_TOLERANCE]
+        if partner:
+            _set_values(out, v, [power_of[partner[0]]], [x[power_of[k]]])
+    return None if np.array_equal(out, z) else out
 
 
 def exponent_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
@@ -239,4 +303,28 @@ def target_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
                                                 v.lower[e], v.upper[e])])
             if np.any(z != z_best):
                 out.append(z)
+    return out
+
+
+def substitution_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
+    """Each lamp that is on (a free power above ``SWITCH_OFF`` of a source that is not one of the
+    problem's spots) switched off while a spot takes its place: each spot whose exponent is free with its beam
+    ``SUBSTITUTION_STEPS`` exponent steps wider or narrower, and each of ``target_hops`` from the design
+    with the lamp off (module docstring)."""
+    v = problem.variables
+    spots = [k for k, spot in v.spots.items() if spot.exponent_index is not None]
+    out = []
+    for i in _lamps(v):
+        if z_best[i] <= SWITCH_OFF:
+            continue
+        off = z_best.copy()
+        off[i] = 0.0
+        for s in spots:
+            e = v.spots[s].exponent_index
+            for steps in SUBSTITUTION_STEPS:
+                z = off.copy()
+                z[e] = np.clip(z[e] + steps * EXPONENT_STEP, 0.0, 1.0)
+                if z[e] != z_best[e]:
+                    out.append(z)
+        out += target_hops(problem, off)
     return out

@@ -45,20 +45,30 @@ repeats one run before (the same method, point, iterations and penalty) takes th
    curvature model and trust region let the design move on from where the last one had narrowed).
 
 Stages 2 and 3 run again from the best design while the best gains more than ``REPOLISH_GAIN``, at
-most ``SEARCH_CYCLES`` times in all: a polished design has hops of its own that win (measured on the
+most ``SEARCH_CYCLES`` times a pass: a polished design has hops of its own that win (measured on the
 conference room's *private*, seeds 0, 2, 3: −3.31 → −4.06, −3.95 → −4.56, −3.46 → −4.14; *clear*'s
 spread over seeds 0–4 went from 4.6% to 1.6%).
 
-4. Other lamps: the best design's hops (those its own hop round ran are not run again) whose lamps on
-   (``hops.lamps_on``: the free powers above ``hops.SWITCH_OFF``) are not the best design's, the best
-   ``multi_start`` of them that are distinct polished as in stage 3, and polished again only while the
-   best of them beats the best design by ``REPOLISH_GAIN`` (on the conference room's *clear*, seed 0,
-   three rounds went −1.08, −1.34, −1.36 and never passed its −1.373, at ~10 s a round). Which lamps
-   carry the light is the choice a hop's value tells worst: the hop re-solves the powers with the spots
-   still aimed for the old lamps. Measured on ``scripts/bench_optimize.py``'s office at seed 0: the
-   cycles kept lamp 3 at 300 W (−60.54); lamp 7 instead was a hop at −58.90 that no cycle polished,
-   and polished it reached −63.65, −63.70. Run last, it cannot change the path the stages before took,
-   so the result is never worse than theirs.
+4. Other lamps: the best design's hops (those its own hop round ran are not run again) and its lamps'
+   substitutions (``hops.substitution_hops``: a lamp off while a spot's beam widens or narrows, or turns
+   onto the task), those whose lamps on (``hops.lamps_on``: the free powers above ``hops.SWITCH_OFF``)
+   are not the best design's, the best ``multi_start`` of them that are distinct polished as in stage
+   3, and polished again only while the best of them beats the best design by ``REPOLISH_GAIN`` (on the
+   conference room's *clear*, seed 0, three rounds went −1.08, −1.34, −1.36 and never passed its
+   −1.373, at ~10 s a round). Which lamps carry the light is the choice a hop's value tells worst: the
+   hop re-solves the powers with the spots still aimed for the old lamps. Measured on
+   ``scripts/bench_optimize.py``'s office at seed 0: the cycles kept lamp 3 at 300 W (−60.54); lamp 7
+   instead was a hop at −58.90 that no cycle polished, and polished it reached −63.65, −63.70. On the
+   conference room's *private*, seed 3, the search ended with two lamps at the ceiling's cap (−4.2066):
+   switching one off, its powers solved again, turned it back on, and only with the east spot's beam
+   two exponent steps wider at once did the polishes reach the one-lamp family (−4.5200).
+
+Stages 2–4 make a pass; when stage 4 gains more than ``REPOLISH_GAIN`` the search makes another pass
+from its best design, at most ``SEARCH_PASSES`` in all: a design that lights other lamps has hops of its
+own. Measured on the bench office at seed 1: the first pass ended at −45.30 (lamps 3 and 7 at 300 W,
+stage 4's polish of a substitution); from there switching either lamp off and polishing reaches
+−62.8 / −62.2, and the second pass found −61.78 (−42.59 with one pass and no substitutions). A pass
+never ends worse than the one before: the result is the best of all starts.
 
 The best is kept by one deterministic rule: first the starts whose goals are all satisfied, lowest
 objective; else the least violation; ties to the lower start index. The result names the winning start
@@ -78,8 +88,8 @@ process is started: spawning would start Blender again, so the starts run one af
 same result. A
 ``callback(info)`` after every iteration of the calling process's starts gets an ``IterationInfo``
 (in method auto's search with its stage and the share of the planned stages done: the first starts,
-then per cycle its hops (their rounds splitting one share) and ``1 + REPOLISH_ROUNDS`` polishes, an
-equal share each, then stage 4's hops and polishes as one more cycle);
+then per pass and cycle its hops (their rounds splitting one share) and ``1 + REPOLISH_ROUNDS``
+polishes, an equal share each, each pass's stage 4 hops and polishes as one more cycle);
 returning True or "stop", or raising ``errors.Cancelled``, stops the run: the workers are terminated
 and the best of the finished starts and the point reached so far is returned. Everything is
 deterministic for a seed, whatever the number of workers and of cores.
@@ -109,7 +119,7 @@ from ..raycast import default_threads
 from ..results import GoalResult, LightSetting, VariableResult
 from ..variables import LightingState
 from .evaluation import BoundProblem
-from .hops import all_hops, lamps_on
+from .hops import all_hops, lamps_on, substitution_hops
 from .penalty import PAPER_PENALTY_WEIGHT
 from .run import Run, Stop
 
@@ -122,7 +132,8 @@ OPTIMIZER_ADJOINT_TOLERANCE = 1e-3
 # Method auto (module docstring): the distance (max over normalized coordinates) below which two designs
 # count as one basin, the polish's iterations, the rounds of hops and the least relative gain that starts
 # another, the first stage's iterations, the polish's repeats and the least relative gain that repeats
-# it (or the whole of stages 2 and 3, at most SEARCH_CYCLES times).
+# it (or the whole of stages 2 and 3, at most SEARCH_CYCLES times a pass), and the passes of stages 2–4
+# (another while stage 4 gains).
 DISTINCT = 0.05
 POLISH_ITERATIONS = 60
 HOP_ROUNDS = 10
@@ -131,6 +142,7 @@ REPOLISH_ROUNDS = 2
 REPOLISH_GAIN = 2e-3
 HOP_GAIN = 2e-3
 SEARCH_CYCLES = 2
+SEARCH_PASSES = 3
 # Hops' power subproblems: their method (SLSQP: the goals as constraints, whose rows on the powers are one
 # matrix; measured on the conference room's *private*, seed 0, 30 hops from the default's design: 1.1 s
 # and the best hop −4.16, against 16.9 s and −3.95 with lbfgsb's augmented Lagrangian rounds)
@@ -215,11 +227,11 @@ def start_plan(method: str, starts: int, seed: int, z_initial: np.ndarray) -> li
     return plan
 
 
-# Method auto's plan for progress reports: the first starts, then per cycle its hops (one share, split
-# among its rounds) and polishes, each an equal share of the bar, then stage 4's as one more cycle (a
-# stage that is not needed is skipped, so the bar jumps ahead).
+# Method auto's plan for progress reports: the first starts, then per pass and cycle its hops (one share,
+# split among its rounds) and polishes, each an equal share of the bar, and each pass's stage 4 as one
+# more cycle (a stage or pass that is not needed is skipped, so the bar jumps ahead).
 _CYCLE_STEPS = 1 + 1 + REPOLISH_ROUNDS
-_PLAN_STEPS = 1 + (SEARCH_CYCLES + 1) * _CYCLE_STEPS  # the cycles, then the other lamps' (stage 4)
+_PLAN_STEPS = 1 + SEARCH_PASSES * (SEARCH_CYCLES + 1) * _CYCLE_STEPS  # per pass its cycles, then stage 4
 
 
 def _plan_step(label: str, step: float, width: float = 1.0) -> tuple[str, float, float]:
@@ -623,45 +635,52 @@ def optimize(
         first_iterations = min(options.max_iterations, FIRST_ITERATIONS) if hops else options.max_iterations
         stage = [(i, m, z0, first_iterations, searched or plan is not None) for i, (m, z0) in enumerate(first)]
         cancelled = starts.run(stage, outcomes, _plan_step("first starts", 0) if hops else None)
-        for cycle in range(SEARCH_CYCLES if hops else 0):
+        for search_pass in range(SEARCH_PASSES if hops else 0):
             if cancelled:
                 break
-            # Hops from the best design: each spot turned, each power switched, ..., the powers solved
-            # again at that shape (power subproblems, no solve per evaluation); again from a hop that won
-            # by more than HOP_GAIN, at most HOP_ROUNDS times; then the best distinct hops polished, and
-            # polished again while that gains; then all of it again from the best design, while that gains.
-            base = best = min(outcomes, key=lambda o: (o.rank, o.index))
-            n_before = len(outcomes)
-            for hop_round in range(HOP_ROUNDS):
-                stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
-                         for j, z in enumerate(all_hops(problem, best.z))]
-                origin.update({a[0]: best.index for a in stage})
-                step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
-                                  1 + cycle * _CYCLE_STEPS + hop_round / HOP_ROUNDS, 1 / HOP_ROUNDS)
-                cancelled = starts.run(stage, outcomes, step)
-                won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
-                if cancelled or not _gains(won.rank, best.rank, HOP_GAIN):
+            for cycle in range(search_pass * SEARCH_CYCLES, (search_pass + 1) * SEARCH_CYCLES):
+                # Hops from the best design: each spot turned, each power switched, ..., the powers solved
+                # again at that shape (power subproblems, no solve per evaluation); again from a hop that won
+                # by more than HOP_GAIN, at most HOP_ROUNDS times; then the best distinct hops polished, and
+                # polished again while that gains; then all of it again from the best design, while that gains.
+                base = best = min(outcomes, key=lambda o: (o.rank, o.index))
+                n_before = len(outcomes)
+                first_step = 1 + (cycle + search_pass) * _CYCLE_STEPS
+                for hop_round in range(HOP_ROUNDS):
+                    stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
+                             for j, z in enumerate(all_hops(problem, best.z))]
+                    origin.update({a[0]: best.index for a in stage})
+                    step = _plan_step(f"hops, cycle {cycle + 1}, round {hop_round + 1}",
+                                      first_step + hop_round / HOP_ROUNDS, 1 / HOP_ROUNDS)
+                    cancelled = starts.run(stage, outcomes, step)
+                    won = min(outcomes[-len(stage):], key=lambda o: (o.rank, o.index))
+                    if cancelled or not _gains(won.rank, best.rank, HOP_GAIN):
+                        break
+                    best = won
+                picked = [] if cancelled else _distinct_best(outcomes[n_before:], options.multi_start, [base.z])
+                if not cancelled:
+                    cancelled = polish_rounds(picked, f"cycle {cycle + 1}", first_step + 1)
+                if cancelled or not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
                     break
-                best = won
-            picked = [] if cancelled else _distinct_best(outcomes[n_before:], options.multi_start, [base.z])
-            if not cancelled:
-                cancelled = polish_rounds(picked, f"cycle {cycle + 1}", 1 + cycle * _CYCLE_STEPS + 1)
-            if not _gains(min(o.rank for o in outcomes), base.rank, REPOLISH_GAIN):
+            if cancelled:
                 break
-        if hops and not cancelled:
-            # Stage 4: the best design's hops that light other lamps (most run already, in its hop round),
-            # the best of them polished as the cycles polish theirs.
+            # Stage 4: the best design's hops that light other lamps (most run already, in its hop round)
+            # and its lamps' substitutions, the best of them polished as the cycles polish theirs; another
+            # pass of cycles and stage 4 from the best design when that gained.
             best = min(outcomes, key=lambda o: (o.rank, o.index))
-            moves = all_hops(problem, best.z)
+            moves = all_hops(problem, best.z) + substitution_hops(problem, best.z)
             fresh = [z for z in moves if starts.earlier("scan", z, options.max_iterations) is None]
             stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True) for j, z in enumerate(fresh)]
             origin.update({a[0]: best.index for a in stage})
-            step = 1 + SEARCH_CYCLES * _CYCLE_STEPS
-            cancelled = starts.run(stage, outcomes, _plan_step("hops, other lamps", step))
+            step = 1 + ((search_pass + 1) * (SEARCH_CYCLES + 1) - 1) * _CYCLE_STEPS
+            label = "other lamps" + (f" (pass {search_pass + 1})" if search_pass else "")
+            cancelled = starts.run(stage, outcomes, _plan_step(f"hops, {label}", step))
             if not cancelled:
                 hopped = [starts.earlier("scan", z, options.max_iterations) for z in moves]
-                cancelled = polish_rounds(_other_lamps(hopped, best, power, options.multi_start), "other lamps",
+                cancelled = polish_rounds(_other_lamps(hopped, best, power, options.multi_start), label,
                                           step + 1, overtake=best.rank)
+            if cancelled or not _gains(min(o.rank for o in outcomes), best.rank, REPOLISH_GAIN):
+                break
     problem.column_cache.clear()
     n_planned = len(outcomes) if not cancelled else len(first)
     outcomes.sort(key=lambda o: o.index)

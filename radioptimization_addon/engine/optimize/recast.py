@@ -23,6 +23,14 @@ design's ratio spread less over five seeds' models (0.53% against 0.91%), but th
 0.4–1.1% worse on both 1,024-ray models; a polish repeated while it gained ended at the same designs
 to four digits, 1.5 s later. The sides come from the design: from the sides nearest each light
 instead, the ratio's spread was unchanged.
+
+The search ranks its designs on its own model, and two designs in different basins that it scores
+alike need not stay in that order once each counts its own light well: on *private* the designs come
+in near-equal mirror pairs and lamp choices (lamp 1 with the west spot up, lamp 2 with the east spot
+up). So the search's best design in another basin, within ``RUNNER_UP_WITHIN`` of the best's objective
+(``runner_up``), goes through the same stage on its own recast model, and the better of the two is the
+result. Measured on *private*: at seed 0 the search's best recast and polished reached −4.8904, its
+runner-up −4.9387; at seed 2 −4.8039 and −4.8506.
 """
 
 from __future__ import annotations
@@ -35,10 +43,12 @@ from ..photometry import luminance
 from ..problem import OptimizerOptions
 from ..radiosity import BYTES_PER_NONZERO, RadiosityModel, Solution, available_memory_gb
 from .evaluation import BoundProblem
-from .multistart import POLISH_ITERATIONS, OptimizationResult, optimize
+from .multistart import DISTINCT, POLISH_ITERATIONS, OptimizationResult, optimize
 
 RECAST_RAYS = 8192  # rays per recast side (64× the default rays_per_side): 800 sides take ~1 s on 2 cores
 RECAST_STAGE = "recast model, polish"  # the polish's iterations' stage (IterationInfo.stage)
+# runner_up: how far (relative) above the best design's objective the search's best in another basin may be
+RUNNER_UP_WITHIN = 0.05
 
 
 def hot_sides(model: RadiosityModel, solution: Solution, count: int) -> np.ndarray:
@@ -50,21 +60,95 @@ def hot_sides(model: RadiosityModel, solution: Solution, count: int) -> np.ndarr
     return np.sort(order[score[order] > 0])
 
 
+def runner_up(problem: BoundProblem, result: OptimizationResult) -> int | None:
+    """The start whose design is the search's best in another basin: the lowest objective among the
+    finished starts that meet every goal, more than ``DISTINCT`` (max normalized distance) from the
+    result's design, within ``RUNNER_UP_WITHIN`` of its objective (None if no start is)."""
+    v = problem.variables
+    z_best = v.to_unit(result.x)
+    limit = result.objective + RUNNER_UP_WITHIN * abs(result.objective)
+    order = sorted(range(len(result.start_objectives)), key=lambda i: (result.start_objectives[i], i))
+    for i in order:
+        if result.start_objectives[i] > limit:
+            return None
+        if np.max(np.abs(v.to_unit(result.start_designs[i]) - z_best)) > DISTINCT:
+            problem.reset()
+            if problem.evaluate(result.start_designs[i]).goals_met:
+                return i
+    return None
+
+
 def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options: OptimizerOptions,
                       callback=None, iterations_seen: int = 0) -> tuple[BoundProblem, OptimizationResult]:
-    """The problem on the result's own model and the result polished there (module docstring). The
-    result's bookkeeping (starts, iterations, evaluations, seconds) adds the polish's to the search's;
-    its winning start stays the search's, with ``, recast and polished`` after its method. ``callback``
-    gets the polish's iterations numbered on from ``iterations_seen`` (the last the search gave it)."""
+    """The problem on the result's own model and the result polished there (module docstring), and the
+    same for the search's runner-up in another basin (``runner_up``): the better of the two is kept
+    (ranked as the search ranks starts). The result's bookkeeping (starts, iterations, evaluations,
+    seconds) adds the polishes' to the search's; its winning start is the search's start whose design
+    won, with ``, recast and polished`` after its method. ``callback`` gets the polishes' iterations
+    numbered on from ``iterations_seen`` (the last the search gave it)."""
+    first = _recast_one(problem, result, result.x, options, callback, iterations_seen)
+    if first is None:
+        return problem, replace(result, warnings=[*result.warnings, _memory_warning(problem, result, options)])
+    recast, run, seen = first
+    kept, index, runs = (recast, run), result.best_start, [run]
+    other = None if run.cancelled else runner_up(problem, result)  # (a stop in the first polish ends it)
+    if other is not None:
+        second = _recast_one(problem, result, result.start_designs[other], options, callback, seen)
+        if second is not None:
+            runs.append(second[1])
+            if (0 if second[1].feasible else 1, second[1].objective) < (0 if run.feasible else 1, run.objective):
+                kept, index = (second[0], second[1]), other
+    recast, run = kept
+    method = result.start_methods[index] if index != result.best_start else result.best_method
+    if index != result.best_start:
+        method = f"{method} (runner-up)"
+    return recast, replace(
+        run,
+        method=result.method,
+        iterations=result.iterations + run.iterations,
+        history=list(result.history) + list(run.history),
+        reason=f"{result.reason}; {len(recast.model.recast_sides)} sides recast, polished: {run.reason}",
+        evaluations=result.evaluations + sum(r.evaluations for r in runs),
+        gradient_evaluations=result.gradient_evaluations + sum(r.gradient_evaluations for r in runs),
+        seconds=result.seconds + sum(r.seconds for r in runs),
+        cancelled=any(r.cancelled for r in runs),
+        starts=result.starts + len(runs),
+        total_iterations=result.total_iterations + sum(r.total_iterations for r in runs),
+        best_start=index,
+        best_method=f"{method}, recast and polished",
+        start_methods=[*result.start_methods, *("polish" for _ in runs)],
+        start_objectives=[*result.start_objectives, *(r.objective for r in runs)],
+        start_designs=[*result.start_designs, *(r.x for r in runs)],
+        start_iterations=[*result.start_iterations, *(r.iterations for r in runs)],
+        start_evaluations=[*result.start_evaluations, *(r.evaluations for r in runs)],
+        workers=result.workers,
+        warnings=list(dict.fromkeys(result.warnings + [w for r in runs for w in r.warnings])),
+    )
+
+
+def _memory_need(problem: BoundProblem, sides: np.ndarray) -> float:
+    return (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
+
+
+def _memory_warning(problem, result, options) -> str:
     sides = hot_sides(problem.model, result.solution, options.recast_sides)
-    # the recast model's form factors and Transport sit beside this model's (the panel keeps it cached)
-    need = (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
+    return (f"optimizer.recast_sides: the design's {len(sides)} brightest sides were not recast: that needs "
+            f"about {_memory_need(problem, sides):.1f} GB of memory, more than the "
+            f"{available_memory_gb():.1f} GB available; the result is the search's (lower recast_sides or "
+            "close other programs)")
+
+
+def _recast_one(problem: BoundProblem, result: OptimizationResult, x: np.ndarray, options: OptimizerOptions,
+                callback, iterations_seen: int):
+    """Design ``x``'s own recast model (its ``recast_sides`` brightest sides) and ``x`` polished there:
+    (recast problem, the polish's result, the callback's iterations so far); None when the model would
+    not fit in memory."""
+    problem.reset()
+    solution = result.solution if x is result.x else problem.evaluate(x).solution
+    sides = hot_sides(problem.model, solution, options.recast_sides)
     available = available_memory_gb()
-    if available is not None and need > available:
-        return problem, replace(result, warnings=[*result.warnings, (
-            f"optimizer.recast_sides: the design's {len(sides)} brightest sides were not recast: that needs "
-            f"about {need:.1f} GB of memory, more than the {available:.1f} GB available; the result is the "
-            f"search's (lower recast_sides or close other programs)")])
+    if available is not None and _memory_need(problem, sides) > available:
+        return None
     recast = problem.on_model(problem.model.with_sides_recast(sides, RECAST_RAYS))
     polish = replace(options, method="auto", multi_start=1,
                      max_iterations=min(options.max_iterations, POLISH_ITERATIONS))
@@ -75,26 +159,6 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
         seen[0] += 1
         return callback(replace(info, iteration=seen[0], stage=RECAST_STAGE, search_done=1.0))
 
-    run = optimize(recast, options=polish, plan=[("polish", recast.variables.to_unit(result.x))],
+    run = optimize(recast, options=polish, plan=[("polish", recast.variables.to_unit(x))],
                    callback=report if callback else None)
-    return recast, replace(
-        run,
-        method=result.method,
-        iterations=result.iterations + run.iterations,
-        history=list(result.history) + list(run.history),
-        reason=f"{result.reason}; {len(sides)} sides recast, polished: {run.reason}",
-        evaluations=result.evaluations + run.evaluations,
-        gradient_evaluations=result.gradient_evaluations + run.gradient_evaluations,
-        seconds=result.seconds + run.seconds,
-        starts=result.starts + 1,
-        total_iterations=result.total_iterations + run.total_iterations,
-        best_start=result.best_start,
-        best_method=f"{result.best_method}, recast and polished",
-        start_methods=[*result.start_methods, "polish"],
-        start_objectives=[*result.start_objectives, run.objective],
-        start_designs=[*result.start_designs, run.x],
-        start_iterations=[*result.start_iterations, run.iterations],
-        start_evaluations=[*result.start_evaluations, run.evaluations],
-        workers=result.workers,
-        warnings=list(dict.fromkeys(result.warnings + run.warnings)),
-    )
+    return recast, run, seen[0]
