@@ -176,20 +176,36 @@ def test_the_runner_up_is_the_searchs_best_feasible_start_in_another_basin_near_
 
 
 def test_the_runner_up_is_recast_and_polished_too_and_the_better_kept(monkeypatch):
-    """With a runner-up (here start 0, by hand), both designs are polished on their own recast models;
-    the result is the better of the two and names the start it came from."""
+    """With a runner-up (a start other than the search's winner, by hand), both designs are polished on
+    their own recast models; the result is the better of the two and names the start it came from (the
+    runner-up's polish made to score 1 better by hand, then 1 worse)."""
+    from dataclasses import replace
+
     from radioptimization_addon.engine.optimize import recast
 
-    monkeypatch.setattr(recast, "runner_up", lambda problem, result: 0)
     design = parse_sections(FREE, TERMS, GOAL, optimizer={"workers": 1},
                             settings={"max_element_size": 0.5, "rays_per_side": 32})
-    driver = StudyDriver(design, scene=desk_room())
-    problem = driver.set_up()
-    searched = recast.optimize(problem, options=design.optimizer)
-    result = driver.optimize()
-    assert result.starts == searched.starts + 2 and result.start_methods[-2:] == ["polish", "polish"]
-    assert result.objective == pytest.approx(min(result.start_objectives[-2:]), rel=1e-12) and result.feasible
-    won = int(np.argmin(result.start_objectives[-2:]))
-    assert result.best_start == (searched.best_start, 0)[won]
-    assert ("(runner-up)" in result.best_method) == (won == 1 and searched.best_start != 0)
-    assert len(driver.model.recast_sides) > 0
+    searched = recast.optimize(StudyDriver(design, scene=desk_room()).set_up(), options=design.optimizer)
+    other = 1 if searched.best_start != 1 else 0
+    monkeypatch.setattr(recast, "runner_up", lambda problem, result: other)
+    one = recast._recast_one
+    for better in (True, False):
+        calls = []
+
+        def recast_one(*args, better=better, calls=calls):
+            out = one(*args)
+            calls.append(out[1].objective)
+            if len(calls) == 2:  # the runner-up's polish, made to win or to lose
+                out = (out[0], replace(out[1], objective=out[1].objective + (-1.0 if better else 1.0)), out[2])
+            return out
+
+        monkeypatch.setattr(recast, "_recast_one", recast_one)
+        driver = StudyDriver(design, scene=desk_room())
+        result = driver.optimize()
+        assert len(calls) == 2 and result.starts == searched.starts + 2
+        assert result.start_methods[-2:] == ["polish", "polish"] and result.feasible
+        assert result.best_start == (other if better else searched.best_start)
+        assert ("(runner-up)" in result.best_method) == better
+        assert (f"the runner-up, start {other}, recast and polished too, did better" in result.reason) == better
+        assert result.objective == pytest.approx(calls[1] - 1.0 if better else calls[0], rel=1e-12)
+        assert len(driver.model.recast_sides) > 0

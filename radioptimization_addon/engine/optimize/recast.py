@@ -99,15 +99,17 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
             if (0 if second[1].feasible else 1, second[1].objective) < (0 if run.feasible else 1, run.objective):
                 kept, index = (second[0], second[1]), other
     recast, run = kept
-    method = result.start_methods[index] if index != result.best_start else result.best_method
+    method, polished = result.best_method, f"{len(recast.model.recast_sides)} sides recast, polished"
     if index != result.best_start:
-        method = f"{method} (runner-up)"
+        method = f"{result.start_methods[index]} (runner-up)"
+        polished = (f"{polished} (the runner-up, start {index}, recast and polished too, did better: "
+                    f"{run.objective:.6g} against {runs[0].objective:.6g})")
     return recast, replace(
         run,
         method=result.method,
         iterations=result.iterations + run.iterations,
         history=list(result.history) + list(run.history),
-        reason=f"{result.reason}; {len(recast.model.recast_sides)} sides recast, polished: {run.reason}",
+        reason=f"{result.reason}; {polished}: {run.reason}",
         evaluations=result.evaluations + sum(r.evaluations for r in runs),
         gradient_evaluations=result.gradient_evaluations + sum(r.gradient_evaluations for r in runs),
         seconds=result.seconds + sum(r.seconds for r in runs),
