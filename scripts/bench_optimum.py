@@ -226,9 +226,13 @@ def main() -> int:
             t1 = time.perf_counter()
             default = driver.optimize()
             seconds = time.perf_counter() - t1
-            searched[seed], designs[seed] = problem, default.x  # the search's model (cross_polish)
+            if args.cross or args.cross_polish:
+                designs[seed] = default.x
+            if args.cross_polish:
+                searched[seed] = problem  # the search's model (cross_polish)
             problem = driver.problem  # the default's own model (its brightest sides recast: optimize/recast.py)
-            problems[seed] = problem
+            if args.cross:
+                problems[seed] = problem
             row = {"study": name, "seed": seed, "elements": int(driver.model.elements.count),
                    "default": default.objective, "seconds": seconds, "setup_seconds": t1 - t0,
                    "feasible": default.feasible,
@@ -264,7 +268,7 @@ def main() -> int:
             print(f"{name:12s} spread of the default over seeds {args.seeds}: {100 * spread:.2f}%", flush=True)
         if args.cross and len(problems) > 1:
             cross_evaluate(name, problems, designs)
-        if args.cross_polish and len(problems) > 1:
+        if args.cross_polish and len(searched) > 1:
             cross_polish(name, searched, designs, d.optimizer, rows)
             worst = max(r["cross_gap"] for r in rows if r["study"] == name)
             print(f"{name:12s} the default's largest gap to the other seeds' polished designs: "

@@ -81,9 +81,10 @@ def all_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
             + exponent_swaps(problem, z_best) + target_hops(problem, z_best))
 
 
-def _lamps(v) -> list[int]:
-    """The free powers (variable indices) of the sources that are not the problem's spots: its lamps."""
-    return [i for i, k in v.power_variables if k not in v.spots]
+def _lamps(v) -> list[tuple[int, int]]:
+    """(variable index, source index) of the free powers of the sources that are not the problem's spots:
+    its lamps."""
+    return [(i, k) for i, k in v.power_variables if k not in v.spots]
 
 
 def lamp_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
@@ -91,7 +92,7 @@ def lamp_swaps(problem, z_best: np.ndarray) -> list[np.ndarray]:
     to another fixture (module docstring)."""
     v = problem.variables
     x = v.from_unit(z_best)
-    lamps = _lamps(v)
+    lamps = [i for i, _ in _lamps(v)]
     out = []
     for i in lamps:
         for j in lamps:
@@ -205,6 +206,8 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     aimed = _aimed(v)
     at = _positions(problem, aimed)
     axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
+    lamps = _lamps(v)
+    lamps_at = _positions(problem, [k for _, k in lamps]) if at else {}
     out = []
     for a, b in _nearest_pairs(at):
         n = (at[b] - at[a]) / np.linalg.norm(at[b] - at[a])
@@ -218,27 +221,24 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
         _trade(v, z, z_best, x, v.spots[a].exponent_index, v.spots[b].exponent_index)
         _trade(v, z, z_best, x, power_of.get(a), power_of.get(b))
         out.append(z)
-        whole = _mirrored_lamps(problem, z, x, power_of, (at[a] + at[b]) / 2.0, n)
+        whole = _mirrored_lamps(v, z, x, lamps, lamps_at, (at[a] + at[b]) / 2.0, n)
         if whole is not None:
             out.append(whole)
     return out
 
 
-def _mirrored_lamps(problem, z: np.ndarray, x: np.ndarray, power_of: dict, centre: np.ndarray,
-                    n: np.ndarray) -> np.ndarray | None:
-    """``z`` (a mirror hop) with every free lamp's power (a source that is not one of the problem's spots)
-    moved to the free lamp at its mirror image through the plane (``centre``, normal ``n``), within
+def _mirrored_lamps(v, z: np.ndarray, x: np.ndarray, lamps: list[tuple[int, int]], at: dict[int, np.ndarray],
+                    centre: np.ndarray, n: np.ndarray) -> np.ndarray | None:
+    """``z`` (a mirror hop) with every lamp's power (``lamps``: ``_lamps``' pairs, ``at``: their
+    positions) moved to the lamp at its mirror image through the plane (``centre``, normal ``n``), within
     ``MIRROR_TOLERANCE``: the whole design mirrored. None when no lamp has an image or the powers do
     not change."""
-    v = problem.variables
-    lamps = [k for k in power_of if k not in v.spots]
-    at = _positions(problem, lamps)
     out = z.copy()
-    for k in lamps:
+    for i, k in lamps:
         image = at[k] - 2.0 * ((at[k] - centre) @ n) * n
-        partner = [j for j in lamps if np.linalg.norm(at[j] - image) <= MIRROR_TOLERANCE]
+        partner = [j for j, m in lamps if np.linalg.norm(at[m] - image) <= MIRROR_TOLERANCE]
         if partner:
-            _set_values(out, v, [power_of[partner[0]]], [x[power_of[k]]])
+            _set_values(out, v, [partner[0]], [x[i]])
     return None if np.array_equal(out, z) else out
 
 
@@ -314,7 +314,7 @@ def substitution_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     v = problem.variables
     spots = [k for k, spot in v.spots.items() if spot.exponent_index is not None]
     out = []
-    for i in _lamps(v):
+    for i, _ in _lamps(v):
         if z_best[i] <= SWITCH_OFF:
             continue
         off = z_best.copy()

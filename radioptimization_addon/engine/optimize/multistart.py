@@ -638,14 +638,16 @@ def optimize(
         for search_pass in range(SEARCH_PASSES if hops else 0):
             if cancelled:
                 break
-            for cycle in range(search_pass * SEARCH_CYCLES, (search_pass + 1) * SEARCH_CYCLES):
+            slot = search_pass * (SEARCH_CYCLES + 1)  # the pass's first step of the plan: its cycles, then stage 4
+            for within in range(SEARCH_CYCLES):
+                cycle = search_pass * SEARCH_CYCLES + within
                 # Hops from the best design: each spot turned, each power switched, ..., the powers solved
                 # again at that shape (power subproblems, no solve per evaluation); again from a hop that won
                 # by more than HOP_GAIN, at most HOP_ROUNDS times; then the best distinct hops polished, and
                 # polished again while that gains; then all of it again from the best design, while that gains.
                 base = best = min(outcomes, key=lambda o: (o.rank, o.index))
                 n_before = len(outcomes)
-                first_step = 1 + (cycle + search_pass) * _CYCLE_STEPS
+                first_step = 1 + (slot + within) * _CYCLE_STEPS
                 for hop_round in range(HOP_ROUNDS):
                     stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True)
                              for j, z in enumerate(all_hops(problem, best.z))]
@@ -672,7 +674,7 @@ def optimize(
             fresh = [z for z in moves if starts.earlier("scan", z, options.max_iterations) is None]
             stage = [(len(outcomes) + j, "scan", z, options.max_iterations, True) for j, z in enumerate(fresh)]
             origin.update({a[0]: best.index for a in stage})
-            step = 1 + ((search_pass + 1) * (SEARCH_CYCLES + 1) - 1) * _CYCLE_STEPS
+            step = 1 + (slot + SEARCH_CYCLES) * _CYCLE_STEPS
             label = "other lamps" + (f" (pass {search_pass + 1})" if search_pass else "")
             cancelled = starts.run(stage, outcomes, _plan_step(f"hops, {label}", step))
             if not cancelled:

@@ -82,19 +82,21 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
                       callback=None, iterations_seen: int = 0) -> tuple[BoundProblem, OptimizationResult]:
     """The problem on the result's own model and the result polished there (module docstring), and the
     same for the search's runner-up in another basin (``runner_up``): the better of the two is kept
-    (ranked as the search ranks starts). The result's bookkeeping (starts, iterations, evaluations,
-    seconds) adds the polishes' to the search's; its winning start is the search's start whose design
-    won, with ``, recast and polished`` after its method. ``callback`` gets the polishes' iterations
-    numbered on from ``iterations_seen`` (the last the search gave it)."""
-    first = _recast_one(problem, result, result.x, options, callback, iterations_seen)
-    if first is None:
-        return problem, replace(result, warnings=[*result.warnings, _memory_warning(problem, result, options)])
-    recast, run, seen = first
+    (goals met first, then the lower objective). The result's bookkeeping (starts, iterations,
+    evaluations, seconds) adds the polishes' to the search's; its winning start is the search's start
+    whose design won, with ``, recast and polished`` after its method. ``callback`` gets the polishes'
+    iterations numbered on from ``iterations_seen`` (the last the search gave it)."""
+    sides = _hot_sides_of(problem, result, result.x, options)
+    too_big = _memory_warning(problem, sides)
+    if too_big is not None:
+        return problem, replace(result, warnings=[*result.warnings, too_big])
+    recast, run, seen = _recast_one(problem, sides, result.x, options, callback, iterations_seen)
     kept, index, runs = (recast, run), result.best_start, [run]
     other = None if run.cancelled else runner_up(problem, result)  # (a stop in the first polish ends it)
     if other is not None:
-        second = _recast_one(problem, result, result.start_designs[other], options, callback, seen)
-        if second is not None:
+        sides = _hot_sides_of(problem, result, result.start_designs[other], options)
+        if _memory_warning(problem, sides) is None:
+            second = _recast_one(problem, sides, result.start_designs[other], options, callback, seen)
             runs.append(second[1])
             if (0 if second[1].feasible else 1, second[1].objective) < (0 if run.feasible else 1, run.objective):
                 kept, index = (second[0], second[1]), other
@@ -128,29 +130,30 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     )
 
 
-def _memory_need(problem: BoundProblem, sides: np.ndarray) -> float:
-    return (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
-
-
-def _memory_warning(problem, result, options) -> str:
-    sides = hot_sides(problem.model, result.solution, options.recast_sides)
-    return (f"optimizer.recast_sides: the design's {len(sides)} brightest sides were not recast: that needs "
-            f"about {_memory_need(problem, sides):.1f} GB of memory, more than the "
-            f"{available_memory_gb():.1f} GB available; the result is the search's (lower recast_sides or "
-            "close other programs)")
-
-
-def _recast_one(problem: BoundProblem, result: OptimizationResult, x: np.ndarray, options: OptimizerOptions,
-                callback, iterations_seen: int):
-    """Design ``x``'s own recast model (its ``recast_sides`` brightest sides) and ``x`` polished there:
-    (recast problem, the polish's result, the callback's iterations so far); None when the model would
-    not fit in memory."""
+def _hot_sides_of(problem: BoundProblem, result: OptimizationResult, x: np.ndarray,
+                  options: OptimizerOptions) -> np.ndarray:
+    """``hot_sides`` of design ``x`` (the result's own solution for its design, else ``x`` solved cold)."""
     problem.reset()
     solution = result.solution if x is result.x else problem.evaluate(x).solution
-    sides = hot_sides(problem.model, solution, options.recast_sides)
+    return hot_sides(problem.model, solution, options.recast_sides)
+
+
+def _memory_warning(problem: BoundProblem, sides: np.ndarray) -> str | None:
+    """Why ``sides`` cannot be recast (the recast model's form factors and Transport sit beside this
+    model's: the panel keeps it cached), or None when they fit in the memory available."""
+    need = (problem.model.form_factor_nnz + len(sides) * RECAST_RAYS) * BYTES_PER_NONZERO / 1e9
     available = available_memory_gb()
-    if available is not None and _memory_need(problem, sides) > available:
+    if available is None or need <= available:
         return None
+    return (f"optimizer.recast_sides: the design's {len(sides)} brightest sides were not recast: that needs "
+            f"about {need:.1f} GB of memory, more than the {available:.1f} GB available; the result is the "
+            "search's (lower recast_sides or close other programs)")
+
+
+def _recast_one(problem: BoundProblem, sides: np.ndarray, x: np.ndarray, options: OptimizerOptions,
+                callback, iterations_seen: int):
+    """The model with ``sides`` recast and design ``x`` polished there: (recast problem, the polish's
+    result, the callback's iterations so far)."""
     recast = problem.on_model(problem.model.with_sides_recast(sides, RECAST_RAYS))
     polish = replace(options, method="auto", multi_start=1,
                      max_iterations=min(options.max_iterations, POLISH_ITERATIONS))
