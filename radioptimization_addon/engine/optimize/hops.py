@@ -198,16 +198,17 @@ def mirror_hops(problem, z_best: np.ndarray) -> list[np.ndarray]:
     """Each free-aimed spot and its nearest free-aimed spot exchange their beams, each mirrored through
     the plane that bisects the two (the plane that maps one spot's position onto the other's), with
     their exponents and powers (module docstring), and after each such hop the whole design mirrored with
-    its lamps (``_mirrored_lamps``) where that moves a lamp's power; a pair whose mirrored axes leave a
-    range is skipped."""
+    its lamps (``_mirrored_lamps``; emissive meshes keep their power) where that moves a lamp's power; a
+    pair whose mirrored axes leave a range is skipped."""
     v = problem.variables
     x = v.from_unit(z_best)
     power_of = {k: i for i, k in v.power_variables}
     aimed = _aimed(v)
     at = _positions(problem, aimed)
     axes = {k: v._direction(v.spots[k], x)[0] for k in aimed}
-    lamps = _lamps(v)
-    lamps_at = _positions(problem, [k for _, k in lamps]) if at else {}
+    # the lamps with a position (an emissive mesh's power stays where it is in the mirror image)
+    lamps = [(i, k) for i, k in _lamps(v) if problem.model.sources[k].kind != "emissive"]
+    lamps_at = _positions(problem, [k for _, k in lamps])
     out = []
     for a, b in _nearest_pairs(at):
         n = (at[b] - at[a]) / np.linalg.norm(at[b] - at[a])
