@@ -38,7 +38,7 @@ from radioptimization_addon.engine.optimize.multistart import (
 from radioptimization_addon.engine.optimize.run import Run
 from radioptimization_addon.engine.photometry import illuminance_lx
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
-from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
+from radioptimization_addon.engine.scene import AreaLight, PointLight, Scene, SpotLight
 from radioptimization_addon.engine.spec import parse_sections
 from radioptimization_addon.engine.variables import _tangent_basis as tangent_basis
 
@@ -737,18 +737,21 @@ def test_two_spots_exchange_their_beams_mirrored_through_the_plane_between_them(
 
 def spots_and_lamps():
     """two_spots' pair (mirror images about x = 1.5) with four lamps, free in power: a pair at mirror
-    images (West Lamp, East Lamp), one on the plane (Middle) and one without an image (Corner), and an
-    emissive strip on the west wall, free in power too (a mesh: no position of its own)."""
+    images (West Lamp, East Lamp), one on the plane (Middle) and one without an image (Corner), two
+    ceiling area panels at mirror images (an area light is where its centre is), and an emissive strip
+    on the west wall, free in power too (a mesh: no position of its own)."""
     spots = [SpotLight("West", (0.5, 1.5, 2.3), (0.5, 0.0, -1.0), flux=5.0, exponent=8.0),
              SpotLight("East", (2.5, 1.5, 2.3), (-0.5, 0.0, -1.0), flux=5.0, exponent=8.0)]
     lamps = [PointLight("West Lamp", (0.8, 1.0, 2.3), 50.0), PointLight("East Lamp", (2.2, 1.0, 2.3), 50.0),
              PointLight("Middle", (1.5, 2.5, 2.3), 50.0), PointLight("Corner", (0.3, 2.7, 2.3), 50.0)]
     scene = office(lamps, spots)
+    scene.area_lights = [AreaLight(name, np.array([[0, 0, 0], [0.2, 0, 0], [0.2, 0.2, 0], [0, 0.2, 0]]) + at, 20.0)
+                         for name, at in (("West Panel", (0.4, 2.0, 2.49)), ("East Panel", (2.4, 2.0, 2.49)))]
     scene.meshes.append(shapes.rectangle("Strip", (0.02, 1.5, 2.0), (0, 0.5, 0), (0, 0, 0.05), 0.0,
                                          emission=(1.0, 1.0, 1.0)))
     model = RadiosityModel(scene, Settings(max_element_size=0.5, rays_per_side=4))
     free = [{"object": name, "variable": "power", "max": 100.0}
-            for name in ("West Lamp", "East Lamp", "Middle", "Corner", "Strip")]
+            for name in ("West Lamp", "East Lamp", "Middle", "Corner", "Strip", "West Panel", "East Panel")]
     free += [{"object": name, "variable": var, **({"min": 1, "max": 60} if var == "exponent" else {})}
              for name in ("West", "East") for var in ("power", "direction", "exponent")]
     return problem_of(model, free, [{"term": "clear", "sense": "max"}])
@@ -763,9 +766,9 @@ def test_the_whole_design_mirrors_with_its_lamps_and_a_lamps_light_moves_to_anot
     lamp = {problem.model.sources[k].name: i for i, k in v.power_variables}
     z = np.random.default_rng(4).uniform(0.3, 0.7, v.size)
     spots_only, whole = mirror_hops(problem, z)
-    moved = [lamp[name] for name in ("West Lamp", "East Lamp")]
+    moved = [lamp[name] for name in ("West Lamp", "East Lamp", "West Panel", "East Panel")]
     kept = [lamp[name] for name in ("Middle", "Corner", "Strip")]
-    np.testing.assert_array_equal(whole[moved], z[moved[::-1]])
+    np.testing.assert_array_equal(whole[moved], z[[moved[1], moved[0], moved[3], moved[2]]])  # pairs trade
     np.testing.assert_array_equal(whole[kept], z[kept])
     np.testing.assert_array_equal(spots_only[moved + kept], z[moved + kept])  # the first: the spots alone
     rest = np.ones(v.size, dtype=bool)
@@ -775,11 +778,12 @@ def test_the_whole_design_mirrors_with_its_lamps_and_a_lamps_light_moves_to_anot
     assert len(mirror_hops(problem, z)) == 1
     # lamp swaps: West Lamp on, the others off (Corner below SWITCH_OFF), the spots' powers on
     z[list(lamp.values())] = 0.5
-    z[[lamp["East Lamp"], lamp["Middle"], lamp["Strip"]]] = 0.0
+    others = ("East Lamp", "Middle", "Corner", "Strip", "West Panel", "East Panel")
+    z[[lamp[name] for name in others]] = 0.0
     z[lamp["Corner"]] = 0.005
     swaps = lamp_swaps(problem, z)
-    assert len(swaps) == 4
-    for hop, other in zip(swaps, ("East Lamp", "Middle", "Corner", "Strip"), strict=True):
+    assert len(swaps) == len(others)
+    for hop, other in zip(swaps, others, strict=True):
         changed = {lamp["West Lamp"], lamp[other]}
         assert set(np.nonzero(hop != z)[0]) == changed
         assert hop[lamp[other]] == 0.5 and hop[lamp["West Lamp"]] == z[lamp[other]]

@@ -59,6 +59,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scene import AreaLight
+
 # hop_plan: the turns of a spot's (u, v), the level (normalized) above which a power counts as on, and
 # an exponent's step (normalized, on its log scale)
 AIMS = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
@@ -145,9 +147,11 @@ def hop_plan(z_best: np.ndarray, names: list[tuple[str, str]]) -> list[np.ndarra
 
 
 def _positions(problem, keys: list[int]) -> dict[int, np.ndarray]:
-    """Where the spots ``keys`` (source indices) are."""
-    sources = problem.model.sources
-    return {k: np.asarray(problem.model.scene.light(sources[k].name).position, dtype=np.float64) for k in keys}
+    """Where the lights ``keys`` (source indices: spots and lamps, an area light at its centre) are."""
+    sources, scene = problem.model.sources, problem.model.scene
+    lights = {k: scene.light(sources[k].name) for k in keys}
+    return {k: np.asarray(light.center if isinstance(light, AreaLight) else light.position, dtype=np.float64)
+            for k, light in lights.items()}
 
 
 def _aimed(v) -> list[int]:
