@@ -156,11 +156,12 @@ def test_cancel_keeps_the_best_design_so_far(addon):
     assert result.cancelled and result.iterations <= 3
     # the kept design is solved again from cold (the same in any process) at the model's tolerance: equal
     # to the tolerance its iterations were solved at (L-BFGS-B's first round: penalty.FORWARD_TOLERANCE_FACTOR
-    # × the model's 1e-6)
+    # × the model's 1e-6), relative to the light, so to the objective's terms: the size of the objective at
+    # the start, not of the kept objective, a difference of terms that nearly cancel (−0.02 against 0.33)
     from radioptimization_addon.engine.optimize.penalty import FORWARD_TOLERANCE_FACTOR
 
     tolerance = FORWARD_TOLERANCE_FACTOR * 1e-6
-    assert result.objective <= min(seen) + tolerance * abs(min(seen)) or not result.feasible
+    assert result.objective <= min(seen) + tolerance * max(abs(v) for v in seen) or not result.feasible
 
     # A cancel while the model is built (form factors) ends without a result and changes nothing.
     worker = Worker(operators._optimize_target(job), synchronous=True)

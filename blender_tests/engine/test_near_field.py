@@ -174,9 +174,8 @@ def test_written_corner_colours_next_to_an_emissive_strip_within_2_percent():
     np.testing.assert_allclose(value_at_sensor[near], expect, rtol=0.02)
 
 
-def dense_spot_means(elements, position, axis, exponent, k=24):
-    """Each element's mean of a cos^n spot's irradiance per unit flux, (n+1)/(2π) cos^n φ cos θ / r²,
-    by the midpoint rule on k² sub-triangles of every piece (independent of the engine's sampling)."""
+def dense_points(elements, k=24):
+    """Points (P, k², 3) on every piece: the centroids of its k² equal sub-triangles (a midpoint rule)."""
     i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
     keep = i + j < k
     # centroids of the "upward" sub-triangles (i + j < k) and of the "downward" ones (i + j < k − 1)
@@ -185,15 +184,25 @@ def dense_spot_means(elements, position, axis, exponent, k=24):
     down = np.stack([(i[down_keep] + 2 / 3) / k, (j[down_keep] + 2 / 3) / k], axis=1)
     bary = np.vstack([up, down])  # k² equal-area points (weights a, b of corners 1, 2)
     tri = elements.piece_tri
-    pts = (tri[:, None, 0] + bary[None, :, :1] * (tri[:, None, 1] - tri[:, None, 0])
-           + bary[None, :, 1:] * (tri[:, None, 2] - tri[:, None, 0]))
-    v = pts - position
+    return (tri[:, None, 0] + bary[None, :, :1] * (tri[:, None, 1] - tri[:, None, 0])
+            + bary[None, :, 1:] * (tri[:, None, 2] - tri[:, None, 0]))
+
+
+def element_means(elements, per_point):
+    """Each element's area mean of values (P, k²) at dense_points."""
+    per_piece = per_point.mean(axis=1) * elements.piece_area
+    return np.bincount(elements.piece_element, weights=per_piece, minlength=elements.count) / elements.area
+
+
+def dense_spot_means(elements, position, axis, exponent, k=24):
+    """Each element's mean of a cos^n spot's irradiance per unit flux, (n+1)/(2π) cos^n φ cos θ / r²,
+    by the midpoint rule on k² sub-triangles of every piece (independent of the engine's sampling)."""
+    v = dense_points(elements, k) - position
     r = np.linalg.norm(v, axis=-1)
     d = v / r[..., None]
     cos_n = np.maximum(d @ axis, 0.0) ** exponent
     cos_t = np.abs(np.einsum("pmk,pk->pm", d, elements.piece_normal))
-    per_piece = ((exponent + 1) / (2 * np.pi) * cos_n * cos_t / r**2).mean(axis=1) * elements.piece_area
-    return np.bincount(elements.piece_element, weights=per_piece, minlength=elements.count) / elements.area
+    return element_means(elements, (exponent + 1) / (2 * np.pi) * cos_n * cos_t / r**2)
 
 
 @pytest.mark.parametrize(("exponent", "height"), [(60.0, 1.0), (20.0, 0.5), (5.0, 0.3)])
@@ -240,3 +249,114 @@ def test_a_spot_that_reaches_no_sample_gives_zero_irradiance_and_gradients():
     assert unit.dtype == np.float64 and unit.shape == (6,) and not unit.any()
     d_dir, d_exp = src.cosn_gradients(src.direction, 20.0, np.ones(6))
     assert not np.any(d_dir) and d_exp == 0.0
+
+
+
+def rectangle_solid_angle(x0, x1, y0, y1, p):
+    """Solid angle of the rectangle [x0, x1] × [y0, y1] of a plane seen from p = (x, y, h), h the height
+    over the plane: signed corner terms (rectangle_solid_angle_over_corner is odd in a and b)."""
+    h = p[2]
+
+    def corner(a, b):
+        return np.arctan(a * b / (h * np.sqrt(h * h + a * a + b * b)))
+
+    a0, a1, b0, b1 = x0 - p[0], x1 - p[0], y0 - p[1], y1 - p[1]
+    return corner(a1, b1) - corner(a0, b1) - corner(a1, b0) + corner(a0, b0)
+
+
+def square_elements(model):
+    """Each element's bounding box [x0, x1, y0, y1] on a plane z = const (its extent if it is a rectangle)."""
+    el = model.elements
+    lo, hi = el.piece_tri.min(axis=1), el.piece_tri.max(axis=1)
+    box = np.empty((el.count, 4))
+    for k, (f, c) in enumerate(((np.minimum, lo[:, 0]), (np.maximum, hi[:, 0]), (np.minimum, lo[:, 1]),
+                                (np.maximum, hi[:, 1]))):
+        box[:, k] = np.inf if f is np.minimum else -np.inf
+        f.at(box[:, k], el.piece_element, c)
+    return box
+
+
+def test_every_element_lit_by_a_point_lamp_gets_its_exact_mean_whatever_the_seed():
+    """A lamp 0.2 m over a black 2 m floor: every element's mean of cos θ / r² is its solid angle over its
+    area, against a dense midpoint rule (dense_spot_means with n = 0: cos⁰ = 1), at seeds 0-2, also
+    beyond the four element radii around the lamp (the conference room's ceiling elements just beyond
+    them came out 1.5× apart from seed to seed with four samples each)."""
+    from radioptimization_addon.engine.light_units import point_intensity
+
+    floor = shapes.quad("Floor", [[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], reflectance=0.0)
+    lamp = PointLight("Lamp", np.array([0.61, 0.74, 0.2]), power=1.0)
+    for seed in (0, 1, 2):
+        model = RadiosityModel(Scene(meshes=[floor], point_lights=[lamp]), Settings(max_element_size=0.25, seed=seed))
+        el = model.elements
+        far = np.linalg.norm(el.centroid - lamp.position, axis=1) > 4 * np.sqrt(el.area / np.pi)
+        assert far.sum() > el.count / 2
+        expected = 2 * np.pi * dense_spot_means(el, lamp.position, np.array([0.0, 0.0, -1.0]), 0.0, k=48)
+        got = model.sources[0].unit[: el.count, 0] / point_intensity(1.0)
+        assert got == pytest.approx(expected, rel=2e-3), seed
+
+
+def test_elements_in_a_shadow_next_to_a_lamp_are_lit_by_their_fraction_whatever_the_seed():
+    """A lamp 0.2 m under a black ceiling, a black plate halfway between them: the partly shaded elements
+    near the lamp count their visible fraction from NEAR_POINT_SHADOW_SAMPLES points, within 0.06 of the
+    area fraction a dense midpoint rule finds lit, at seeds 0-4 (from four points it was off by up to ½)."""
+    from radioptimization_addon.engine.light_units import point_intensity
+
+    ceiling = shapes.quad("Ceiling", [[0, 0, 1], [0, 1, 1], [1, 1, 1], [1, 0, 1]], reflectance=0.0)
+    lo, hi = np.array([0.56, 0.3]), np.array([0.7, 0.62])
+    plate = shapes.quad("Plate", [[lo[0], lo[1], 0.9], [lo[0], hi[1], 0.9], [hi[0], hi[1], 0.9], [hi[0], lo[1], 0.9]],
+                        reflectance=0.0)
+    lamp = PointLight("Lamp", np.array([0.5, 0.5, 0.8]), power=1.0)
+    for seed in range(5):
+        model = RadiosityModel(Scene(meshes=[ceiling, plate], point_lights=[lamp]),
+                               Settings(max_element_size=0.25, seed=seed))
+        el = model.elements
+        midway = 0.5 * (dense_points(el, 32) + lamp.position)  # where a point's ray to the lamp crosses z = 0.9
+        shaded = np.all((midway[..., :2] > lo) & (midway[..., :2] < hi), axis=-1)
+        lit = element_means(el, (~shaded).astype(float))
+        whole = 2 * np.pi * dense_spot_means(el, lamp.position, np.array([0.0, 0.0, 1.0]), 0.0, k=32)
+        near = np.linalg.norm(el.centroid - lamp.position, axis=1) < 4 * np.sqrt(el.area / np.pi)
+        partly = near & (el.object_id == el.object_names.index("Ceiling")) & (lit > 0.15) & (lit < 0.85)
+        assert partly.sum() >= 3
+        unit = model.sources[0].unit[:, 0] / point_intensity(1.0)
+        fraction = np.maximum(unit[: el.count], unit[el.count:])[partly] / whole[partly]
+        assert fraction == pytest.approx(lit[partly], abs=0.06), seed
+
+
+def test_a_spot_just_under_a_ceiling_is_resolved_on_the_elements_beside_it_whatever_the_seed():
+    """A cos^60 spot 0.2 m under a black ceiling of 0.3 m elements, aimed 45° up at it (the conference
+    room's spots beside their pools, whose exponent a study may raise to 60): every element's mean within
+    0.5% of the brightest element's, against a dense midpoint rule, at seeds 0-2. The elements next to
+    the spot need thousands of points to resolve its beam; capped at 256 they came out 0.9-1.1% off (in
+    the conference room the pool's brightest element, the one its ceiling cap binds on, ±2.6% from seed
+    to seed)."""
+    ceiling = shapes.quad("Ceiling", [[0, 0, 1], [0, 1.6, 1], [1.6, 1.6, 1], [1.6, 0, 1]], reflectance=0.0)
+    axis = np.array([1.0, 0.2, 1.0]) / np.linalg.norm([1.0, 0.2, 1.0])
+    spot = SpotLight("Spot", (0.31, 0.77, 0.8), axis, flux=1.0, exponent=60.0)
+    for seed in (0, 1, 2):
+        model = RadiosityModel(Scene(meshes=[ceiling], spot_lights=[spot]), Settings(max_element_size=0.3, seed=seed))
+        ref = dense_spot_means(model.elements, spot.position, axis, 60.0, k=64)
+        got = model.sources[0].unit[:, 0]
+        got = np.maximum(got[: model.elements.count], got[model.elements.count:])
+        assert np.max(np.abs(got - ref)) <= 0.005 * ref.max(), seed
+
+
+@pytest.mark.parametrize("exponent", [1.0, 5.0, 60.0])
+def test_a_spots_negligible_samples_are_left_out_without_changing_its_light(exponent):
+    """cosn_unit evaluates only the samples whose cos^n exceeds COSN_NEGLIGIBLE: the irradiance is the
+    sum over every sample to 1e-9, and a narrow beam leaves samples in front of the spot out (n = 60: those
+    more than 51° off its axis)."""
+    from radioptimization_addon.engine.lights import COSN_NEGLIGIBLE
+
+    floor = shapes.quad("Floor", [[0, 0, 0], [3, 0, 0], [3, 3, 0], [0, 3, 0]], reflectance=0.0)
+    axis = np.array([0.3, 0.1, -1.0]) / np.linalg.norm([0.3, 0.1, -1.0])
+    spot = SpotLight("Spot", (1.37, 1.52, 1.0), axis, flux=1.0, exponent=60.0)
+    model = RadiosityModel(Scene(meshes=[floor], spot_lights=[spot]), Settings(max_element_size=0.3))
+    src, geo = model.sources[0], model.sources[0].geometry
+    c = np.maximum(geo.direction.astype(np.float64) @ axis, 0.0)
+    full = np.bincount(geo.side, weights=c**exponent * geo.g, minlength=geo.sides) * (exponent + 1) / (2 * np.pi)
+    full /= geo.samples
+    np.testing.assert_allclose(src.cosn_unit(axis, exponent), full, rtol=1e-9, atol=1e-9 * full.max())
+    kept = src._cosn_lit(axis, exponent)[2]
+    assert np.all(c[kept] ** exponent > COSN_NEGLIGIBLE)
+    if exponent == 60.0:
+        assert len(kept) < 0.8 * np.count_nonzero(c > 0)

@@ -28,6 +28,7 @@ from .sampling import stratified_unit_square
 from .scene import AreaLight, PointLight, Scene, SpotLight
 
 COSN_KEPT = 2  # a cos^n spot's last evaluations kept (Source._cosn_lit)
+COSN_NEGLIGIBLE = 1e-12  # ... and the c^n below which a sample counts as unlit
 
 
 @dataclass
@@ -70,13 +71,16 @@ class Source:
     emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
-    # _cosn_lit's last COSN_KEPT (key, unit, c, c^n), the newest last
+    # _cosn_lit's last COSN_KEPT (key, unit, at, c, c^n, side, g), the newest last
     _cosn_kept: list = field(default_factory=list, repr=False, compare=False)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
     def _cosn_lit(self, direction: np.ndarray, exponent: float) -> tuple:
-        """(key, unit, c, c^n) at a direction and exponent: every sample's cosine to the axis (0 behind
-        the spot) and its power, and the irradiance per unit flux (2N,). The last ``COSN_KEPT`` are kept:
+        """(key, unit, at, c, c^n, side, g) at a direction and exponent: the samples ``at`` whose c^n
+        exceeds ``COSN_NEGLIGIBLE`` (c their cosine to the axis; the others, behind the spot or far off
+        its axis, count as 0: measured on the conference room's n = 25 spots, two thirds of the samples,
+        whose powers were most of an evaluation's direct-light arithmetic), their c, c^n, sides and
+        geometric terms, and the irradiance per unit flux (2N,). The last ``COSN_KEPT`` are kept:
         cosn_unit and cosn_gradients at the same design (an evaluation and its gradient) share one, a
         design whose other variables moved (a power change) does not evaluate this spot again, and
         forward differences (BoundProblem.sensitivities: a step of this spot's direction, then one of
@@ -88,13 +92,15 @@ class Source:
                 return kept
         geo = self.geometry
         c = geo.direction64() @ direction
-        np.maximum(c, 0.0, out=c)
+        at = np.flatnonzero(c > np.exp(np.log(COSN_NEGLIGIBLE) / max(float(exponent), 1e-12)))
+        c = c.take(at)
         cn = c**exponent
+        side, g = geo.side.take(at), geo.g.take(at)
         # float64 also when no sample is lit (bincount of nothing is int64, weights or not)
-        unit = np.bincount(geo.side, weights=cn * geo.g, minlength=geo.sides).astype(np.float64, copy=False)
+        unit = np.bincount(side, weights=cn * g, minlength=geo.sides).astype(np.float64, copy=False)
         unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
         unit.flags.writeable = False
-        self._cosn_kept.append((key, unit, c, cn))
+        self._cosn_kept.append((key, unit, at, c, cn, side, g))
         del self._cosn_kept[:-COSN_KEPT]
         return self._cosn_kept[-1]
 
@@ -108,14 +114,13 @@ class Source:
         """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn (0.0
         unless ``exponent_gradient``)."""
         geo = self.geometry
-        _, _, c, cn = self._cosn_lit(direction, exponent)
-        safe = np.maximum(c, 1e-300)  # behind the spot c = c^n = 0: its terms vanish
-        gw = weight_side[geo.side] * geo.g
+        _, _, at, c, cn, side, g = self._cosn_lit(direction, exponent)
+        gw = weight_side[side] * g
         k = (exponent + 1.0) / (2.0 * np.pi)
-        d_dir = (gw * (cn / safe)) @ geo.direction64() * (k * exponent / geo.samples)
+        d_dir = (gw * (cn / c)) @ geo.direction64()[at] * (k * exponent / geo.samples)
         d_exp = 0.0
         if exponent_gradient:
-            d_exp = float(gw @ (cn * (1.0 / (2.0 * np.pi) + k * np.log(safe)))) / geo.samples
+            d_exp = float(gw @ (cn * (1.0 / (2.0 * np.pi) + k * np.log(c)))) / geo.samples
         return d_dir, d_exp
 
 
@@ -262,7 +267,8 @@ def build_sources(
     corners = piece_corner_rows(elements)  # every placement of points below gathers from them (72 B per piece)
     points = _sample_points(elements, samples, rng, corners=corners)
     emissive = [(oid, m) for oid, m in enumerate(scene.meshes) if m.is_emissive]
-    lamps = [(partial(_point_source, elements=elements), lamp) for lamp in scene.point_lights]
+    lamps = [(partial(_point_source, elements=elements, seed=[seed, 43, k], corners=corners), lamp)
+             for k, lamp in enumerate(scene.point_lights)]
     lamps += [(partial(_spot_source, elements=elements, seed=[seed, 41, k], corners=corners), lamp)
               for k, lamp in enumerate(scene.spot_lights)]
     area_work = 2 * area_samples
@@ -302,13 +308,18 @@ def _soft_radius(lamp) -> float:
 
 
 def _point_source(lamp: PointLight, caster, points, eps, elements: Elements | None = None,
-                  threads: int | None = None, front_only: bool = False) -> Source:
+                  threads: int | None = None, front_only: bool = False, seed=None,
+                  corners: np.ndarray | None = None) -> Source:
+    """``elements`` (with ``points`` on them): every lit side gets its exact mean (``_exact_point_means``;
+    the shadows on the elements near the lamp from more points, seeded by ``seed``). Without: points are
+    points (sensors)."""
     geo = _point_geometry(caster, points, eps, lamp.position, _soft_radius(lamp), threads, front_only)
     # Cycles: intensity c·P/(4π) W/sr (light_units.point_intensity) -> irradiance I·cosθ/r².
     per_watt = light_units.point_intensity(1.0)
     h = geo.per_side()
     if elements is not None and _soft_radius(lamp) == 0.0:
-        _exact_near_point(h, geo, points, elements, lamp.position)
+        _exact_point_means(h, geo, points, caster, eps, elements, lamp.position, np.random.default_rng(seed),
+                           threads, corners)
     h = h * per_watt
     return Source(
         name=lamp.name, kind="point", strength=float(lamp.power), color=lamp.color.copy(),
@@ -329,32 +340,43 @@ def triangle_solid_angles(tris: np.ndarray, p: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(triple, denom)
 
 
-def _exact_near_point(h: np.ndarray, geo: SampleGeometry, points, elements: Elements, light_pos):
-    """Replace the sampled mean of cos θ / r² by its exact value on the element sides near an isotropic
-    point light (within ``NEAR_POINT_RADII`` element radii): ∫ cos θ / r² dA over a flat piece is the
-    solid angle it subtends from the light, so side mean = Σ_pieces Ω / A, times the fraction of the
-    side's samples that see the light (shadows stay sampled). Next to a lamp the field varies like 1/r³
-    across an element, and a handful of samples there is what made the brightness of a ceiling above a
-    lamp (P ∝ L^2.35) swing by several percent between ray seeds. In place on h (2N,)."""
+def _exact_point_means(h: np.ndarray, geo: SampleGeometry, points, caster, eps: float, elements: Elements,
+                       light_pos, rng, threads: int | None = None, corners: np.ndarray | None = None):
+    """Replace the sampled mean of cos θ / r² by its exact value on every element side lit by an
+    isotropic point light: ∫ cos θ / r² dA over a flat piece is the solid angle it subtends from the
+    light, so side mean = Σ_pieces Ω / A, times the fraction of the side's points that see the light
+    (shadows stay sampled: from the base points ``points``, whose rays are ``geo``, and on the elements
+    within ``NEAR_POINT_RADII`` element radii of the light from ``NEAR_POINT_SHADOW_SAMPLES`` stratified
+    points each, drawn with ``rng``). Next to a lamp the field varies like 1/r³ across an element, and a
+    handful of samples there is what made the brightness of a ceiling above a lamp (P ∝ L^2.35) swing by
+    several percent between ray seeds: with exact means within four radii alone, the conference room's
+    ceiling elements just beyond them (0.38 m from a lamp, 0.16 m wide) still came out 1.5× apart from
+    seed to seed, and its baseline brightness 1.3% apart over five seeds. In place on h (2N,)."""
     n = elements.count
-    radius = np.sqrt(elements.area / np.pi)
-    near = np.linalg.norm(elements.centroid - light_pos, axis=1) < NEAR_POINT_RADII * np.maximum(radius, 1e-12)
-    if not near.any():
-        return
-    pieces = np.nonzero(near[elements.piece_element])[0]
-    tri = elements.piece_tri[pieces]
+    tri = elements.piece_tri
     omega = triangle_solid_angles(tri, light_pos)
-    front = np.einsum("mk,mk->m", light_pos - tri.mean(axis=1), elements.piece_normal[pieces]) > 0
-    el = elements.piece_element[pieces]
+    front = np.einsum("mk,mk->m", light_pos - tri.mean(axis=1), elements.piece_normal) > 0
+    el = elements.piece_element
     exact = np.bincount(np.where(front, el, n + el), weights=omega, minlength=2 * n) / np.tile(elements.area, 2)
-    # visible fraction per side: lit samples over the samples facing the light from that side
+    # visible fraction per side: lit points over the points facing the light from that side
     sample_points, normals = points
     facing = np.einsum("nsk,nsk->ns", light_pos[None, None, :] - sample_points, normals)
     faced = np.concatenate([(facing > 0).sum(axis=1), (facing < 0).sum(axis=1)]).astype(np.float64)
     lit = np.bincount(geo.side, minlength=2 * n).astype(np.float64)
+    radius = np.sqrt(elements.area / np.pi)
+    near = np.flatnonzero(np.linalg.norm(elements.centroid - light_pos, axis=1)
+                          < NEAR_POINT_RADII * np.maximum(radius, 1e-12))
+    if len(near):
+        at, piece = sample_elements(elements, near, stratified_unit_square(rng, len(near), NEAR_POINT_SHADOW_SAMPLES),
+                                    corners=corners)
+        near_normals = elements.piece_normal[piece]
+        near_geo = _point_geometry(caster, (at, near_normals), eps, light_pos, 0.0, threads)
+        near_facing = np.einsum("nsk,nsk->ns", light_pos[None, None, :] - at, near_normals)
+        sides = np.concatenate([near, n + near])
+        faced[sides] = np.concatenate([(near_facing > 0).sum(axis=1), (near_facing < 0).sum(axis=1)])
+        lit[sides] = np.bincount(near_geo.side, minlength=2 * len(near))
     visible = np.divide(lit, faced, out=np.zeros(2 * n), where=faced > 0)
-    sides = np.concatenate([near, near])
-    h[sides] = exact[sides] * visible[sides]
+    h[:] = exact * visible
 
 
 def beam_half_angle(exponent: float) -> float:
@@ -369,7 +391,9 @@ def beam_sample_counts(lamp: SpotLight, elements: Elements, base: int) -> np.nda
     base count or a count of BEAM_SAMPLE_COUNTS (capped at the largest). Four samples per element were
     9–26% of the brightest element off under n = 5–60 spots 0.3–1 m over a floor of 0.3 m elements
     (test_near_field.py), and an optimizer found the seed whose samples missed a pool (the conference
-    room's ceiling cap met on one seed's model, 6,700–7,200 lx against 5,000 with 64 samples)."""
+    room's ceiling cap met on one seed's model, 6,700–7,200 lx against 5,000 with 64 samples). Capped
+    at 256, the ceiling elements beside a spot there (0.2 m wide, 0.35 m from it: 1,600 samples asked)
+    still came out ±2.6% apart from seed to seed on the one its ceiling cap binds on; 4,096 leaves ±0.4%."""
     own = (lamp.exponent if lamp.model == "cosn"
            else light_units.cosn_exponent_for_cone(lamp.spot_size, lamp.spot_blend))  # a cone's cos^n twin
     delta = beam_half_angle(max(own, lamp.max_exponent)) / BEAM_SAMPLES_PER_HALF_WIDTH
@@ -452,8 +476,9 @@ ANALYTIC_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter triangle) pairs evaluated 
 DIRECT_PAIRS_PER_CHUNK = 1 << 16  # (point, emitter point) pairs per chunk of an area source
 NEAR_RADII = 4.0  # closed form for emitter triangles within this many of their radii
 BEAM_SAMPLES_PER_HALF_WIDTH = 6.0  # cos^n spots: samples across the narrowest beam's half-intensity angle
-BEAM_SAMPLE_COUNTS = (16, 64, 256)  # samples per element where the base count does not resolve a beam
-NEAR_POINT_RADII = 4.0  # point lights: exact element means within this many element radii (_exact_near_point)
+BEAM_SAMPLE_COUNTS = (16, 64, 256, 1024, 4096)  # samples per element where the base count does not resolve a beam
+NEAR_POINT_RADII = 4.0  # point lights: the elements within this many element radii (_exact_point_means)
+NEAR_POINT_SHADOW_SAMPLES = 256  # ... count their visible fraction from this many points each
 ANALYTIC_POINTS = 8  # points per element where the closed form is evaluated
 SENSOR_CLOSED_FORM_PAIRS = 20_000_000  # sensors get the closed form for every emitter triangle up to this
 
