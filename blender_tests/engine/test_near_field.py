@@ -252,30 +252,6 @@ def test_a_spot_that_reaches_no_sample_gives_zero_irradiance_and_gradients():
 
 
 
-def rectangle_solid_angle(x0, x1, y0, y1, p):
-    """Solid angle of the rectangle [x0, x1] × [y0, y1] of a plane seen from p = (x, y, h), h the height
-    over the plane: signed corner terms (rectangle_solid_angle_over_corner is odd in a and b)."""
-    h = p[2]
-
-    def corner(a, b):
-        return np.arctan(a * b / (h * np.sqrt(h * h + a * a + b * b)))
-
-    a0, a1, b0, b1 = x0 - p[0], x1 - p[0], y0 - p[1], y1 - p[1]
-    return corner(a1, b1) - corner(a0, b1) - corner(a1, b0) + corner(a0, b0)
-
-
-def square_elements(model):
-    """Each element's bounding box [x0, x1, y0, y1] on a plane z = const (its extent if it is a rectangle)."""
-    el = model.elements
-    lo, hi = el.piece_tri.min(axis=1), el.piece_tri.max(axis=1)
-    box = np.empty((el.count, 4))
-    for k, (f, c) in enumerate(((np.minimum, lo[:, 0]), (np.maximum, hi[:, 0]), (np.minimum, lo[:, 1]),
-                                (np.maximum, hi[:, 1]))):
-        box[:, k] = np.inf if f is np.minimum else -np.inf
-        f.at(box[:, k], el.piece_element, c)
-    return box
-
-
 def test_every_element_lit_by_a_point_lamp_gets_its_exact_mean_whatever_the_seed():
     """A lamp 0.2 m over a black 2 m floor: every element's mean of cos θ / r² is its solid angle over its
     area, against a dense midpoint rule (dense_spot_means with n = 0: cos⁰ = 1), at seeds 0-2, also

@@ -359,24 +359,28 @@ def _exact_point_means(h: np.ndarray, geo: SampleGeometry, points, caster, eps: 
     el = elements.piece_element
     exact = np.bincount(np.where(front, el, n + el), weights=omega, minlength=2 * n) / np.tile(elements.area, 2)
     # visible fraction per side: lit points over the points facing the light from that side
-    sample_points, normals = points
-    facing = np.einsum("nsk,nsk->ns", light_pos[None, None, :] - sample_points, normals)
-    faced = np.concatenate([(facing > 0).sum(axis=1), (facing < 0).sum(axis=1)]).astype(np.float64)
-    lit = np.bincount(geo.side, minlength=2 * n).astype(np.float64)
+    faced, lit = _faced_and_lit(points, geo, light_pos)
     radius = np.sqrt(elements.area / np.pi)
     near = np.flatnonzero(np.linalg.norm(elements.centroid - light_pos, axis=1)
                           < NEAR_POINT_RADII * np.maximum(radius, 1e-12))
     if len(near):
         at, piece = sample_elements(elements, near, stratified_unit_square(rng, len(near), NEAR_POINT_SHADOW_SAMPLES),
                                     corners=corners)
-        near_normals = elements.piece_normal[piece]
-        near_geo = _point_geometry(caster, (at, near_normals), eps, light_pos, 0.0, threads)
-        near_facing = np.einsum("nsk,nsk->ns", light_pos[None, None, :] - at, near_normals)
+        near_points = (at, elements.piece_normal[piece])
         sides = np.concatenate([near, n + near])
-        faced[sides] = np.concatenate([(near_facing > 0).sum(axis=1), (near_facing < 0).sum(axis=1)])
-        lit[sides] = np.bincount(near_geo.side, minlength=2 * len(near))
+        faced[sides], lit[sides] = _faced_and_lit(
+            near_points, _point_geometry(caster, near_points, eps, light_pos, 0.0, threads), light_pos)
     visible = np.divide(lit, faced, out=np.zeros(2 * n), where=faced > 0)
     h[:] = exact * visible
+
+
+def _faced_and_lit(points, geo: SampleGeometry, light_pos) -> tuple[np.ndarray, np.ndarray]:
+    """Per side of the points' elements (front sides, then back sides: (2M,) each, float64): how many of
+    its points face the light, and how many of those see it (``geo``: the points' rays to the light)."""
+    sample_points, normals = points
+    facing = np.einsum("nsk,nsk->ns", light_pos[None, None, :] - sample_points, normals)
+    faced = np.concatenate([(facing > 0).sum(axis=1), (facing < 0).sum(axis=1)]).astype(np.float64)
+    return faced, np.bincount(geo.side, minlength=geo.sides).astype(np.float64)
 
 
 def beam_half_angle(exponent: float) -> float:
