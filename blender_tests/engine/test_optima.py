@@ -944,6 +944,51 @@ def test_a_last_stage_that_gains_starts_another_pass_of_cycles_and_last_stage(tw
     assert shares == sorted(shares) and shares[-1] < 1.0
 
 
+@pytest.mark.parametrize("outweighed", [1.0, 1e-4, 1e-6])
+def test_a_polish_reaches_the_goals_when_the_objectives_gradient_outweighs_their_penalty(outweighed):
+    """A polish from below the desk goal ends meeting it at the least power (the desk lamp alone) in a few
+    iterations, even when the objective's gradient is 10⁴–10⁶ times its start's scale (``outweighed``:
+    the run's objective scale shrunk, as a hot spot's clear outgrows the baseline's): the steered penalty
+    weight makes each step remove the linearized violation. Before, the QP bought objective with slack and
+    the polish ended at zero power (10⁻⁴) or where it began (10⁻⁶), outside the goal."""
+    lamps = [PointLight("Lamp", (1.5, 1.5, 2.3), 100.0), PointLight("Corner", (0.3, 2.7, 2.3), 100.0)]
+    model = RadiosityModel(office(lamps), SETTINGS)
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(model, free, LEAST_POWER, [DESK_GOAL])
+    optimum = 300.0 / desk_min_lux_per_watt(model, [1.0, 0.0])
+    z0 = problem.variables.to_unit(np.array([0.5 * optimum, 0.2 * optimum]))
+    run = Run(problem, "polish", 20, None, 1000.0, 0.0)
+    run.f_scale *= outweighed
+    run.begin_start(0)
+    problem.reset()
+    z, converged, _ = run.solve(z0)
+    ev = problem.evaluate(run.x_of(z))
+    assert ev.goals_met and converged and run.start_iterations <= 5
+    assert ev.x[0] == pytest.approx(optimum, rel=1e-3) and ev.x[1] <= 1e-3 * optimum
+
+
+def test_a_runs_best_point_seen_starts_at_its_own_start_not_at_the_scene(two_lamps):
+    """keep_best ends a start at the best point it visited, from its own start on. A start from a design
+    far below the desk goal that has not reached it keeps its own start point, not the scene's design
+    (which meets the goal): the main before began every run's best at the scene, so a start that never
+    met the goals handed back the user's own lighting (the living room's default did)."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    v = problem.variables
+    assert problem.start.goals_met  # the scene's design: 100 W each
+    z0 = v.to_unit(0.01 * v.initial)
+    run = Run(problem, "lbfgsb", 5, None, 1000.0, 0.0)
+    run.begin_start(0)
+    run.record(z0)
+    assert run.best_rank[0] == 1 and not problem.evaluate(v.from_unit(z0)).goals_met
+    np.testing.assert_array_equal(run.best_z, z0)
+    better = v.to_unit(0.02 * v.initial)  # less violation: the new best
+    run.record(better)
+    np.testing.assert_array_equal(run.best_z, better)
+    run.record(z0)
+    np.testing.assert_array_equal(run.best_z, better)
+
+
 def test_a_polish_is_sqp_and_reaches_the_least_power_from_a_met_design():
     """A polish (method auto's third stage) is an sqp start; from a feasible design of the two-lamp office
     at 2.5× the least power it reaches the least power (the exact optimum: the desk lamp alone at 300 lx)

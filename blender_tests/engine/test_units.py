@@ -9,7 +9,9 @@ import pytest
 from radioptimization_addon.engine import light_units, report, shapes
 from radioptimization_addon.engine.optimize import build_problem, optimize
 from radioptimization_addon.engine.optimize.multistart import SEARCH_CYCLES
+from radioptimization_addon.engine.optimize.recast import RECAST_STAGE
 from radioptimization_addon.engine.photometry import luminance
+from radioptimization_addon.engine.progress import NOT_DONE
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene, SpotLight
 from radioptimization_addon.engine.spec import parse_spec
@@ -178,11 +180,15 @@ def test_progress_is_monotone_and_gradual_on_a_real_run(room):
             number = int(cycle.split()[1]) + (int(cycle.split()[1]) - 1) // SEARCH_CYCLES
         return (number, 0 if kind == "hops" else 1, int(round_[0].split()[1]) if round_ else 0)
 
-    keys = [planned(label) for label in stages]
+    # the search's stages, then the recast model's polish (its iterations at the plan's end: done 1)
+    searched = next((k for k, label in enumerate(stages) if label == RECAST_STAGE), len(stages))
+    assert all(label == RECAST_STAGE and d == 1.0 for label, d in zip(stages[searched:], done[searched:],
+                                                                      strict=True))
+    keys = [planned(label) for label in stages[:searched]]
     assert keys == sorted(keys) and len(set(keys)) >= 2
-    assert all(0 <= d < 1 for d in done) and np.all(np.diff(done) >= 0)
+    assert all(0 <= d < 1 for d in done[:searched]) and np.all(np.diff(done) >= 0)
     assert all(seconds is None for seconds in left)
-    assert fractions[-2] == pytest.approx(0.2 + 0.8 * done[-1])
+    assert fractions[-2] == pytest.approx(min(NOT_DONE, 0.2 + 0.8 * done[-1]))  # (1 only once finished)
     # the winner may be a hop whose powers were already optimal (0 iterations of its own); the run's starts
     # together iterate
     assert study.result.total_iterations >= 5

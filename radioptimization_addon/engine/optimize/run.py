@@ -51,8 +51,10 @@ class Run:
         self.t_start = t_start
         self.f_scale = problem.objective_scale()
         self.iteration = 0
-        self.best_z = problem.variables.to_unit(problem.variables.initial)
-        self.best_rank = self.rank(problem.start)
+        # the best point this run saw (Run.record): none yet; solve's start point is the first. (Not the
+        # problem's initial design: a start that never beats the user's scene must not hand it back.)
+        self.best_z: np.ndarray | None = None
+        self.best_rank: tuple = (2, np.inf)
         self.goal_scales = np.array([g.scale for g in problem.goals])
         self.signs = np.array([-1.0 if g.goal.op == ">=" else 1.0 for g in problem.goals])  # c = sign·h
         self.equality = np.array([g.goal.op == "=" for g in problem.goals], dtype=bool)

@@ -14,10 +14,14 @@ the QP's (non-negative least squares on the rows it keeps active: scipy < 1.16's
 The step is kept when the merit φ = f/f_scale + ν · max(0, max_r c_r − ``MERIT_SLACK``) falls by more
 than ``ACCEPT`` of the model's prediction; Δ shrinks to ``SHRINK`` × the step below ``POOR`` and
 doubles above ``GOOD`` when the step reached Δ's edge. ν stays above ``NU_MARGIN`` × Σ λ (an exact
-penalty). ``MERIT_SLACK`` (10⁻³ of each goal's scale, far inside the 1% a goal is met within) lets a
-step trade a violation of the linearization's second-order size for a lower objective: with an exact
-penalty on every violation, steps near active goals were rejected again and again (Maratos), and a
-polish crawled at Δ ~ 10⁻³.
+penalty), and it is raised (``_steer``) until each step removes a share of the linearized violation
+that the best step within Δ can remove: the QP's slack is otherwise a cheap way to buy objective where
+the objective's gradient outgrows ν (found on a living room whose washer's hot spot put *clear* at 10⁵
+of its start's scale: the recast polish stopped at once, 5% under a goal that one more lamp would meet).
+``MERIT_SLACK`` (10⁻³ of each goal's scale, far inside the 1% a goal is met within) lets a step trade a
+violation of the linearization's second-order size for a lower objective: with an exact penalty on every
+violation, steps near active goals were rejected again and again (Maratos), and a polish crawled at Δ ~
+10⁻³.
 
 Why: the penalty methods see a goal only after a trial step has crossed it (penalty.py), and their
 line searches spend most evaluations in front of a stiff penalty's wall; SLSQP with an active set
@@ -50,6 +54,9 @@ PREDICTED_TOLERANCE = 1e-10  # ... as does a predicted merit decrease below this
 DAMPING = 0.2  # Powell's damped BFGS update
 QP_ITERATIONS = 200
 ACTIVE = 1e-7  # a QP row within this of its bound counts as active for the multipliers
+# _steer: a step must remove STEER_SHARE of the linearized violation the best step can; ν grows by
+# STEER_FACTOR at most STEER_RAISES times per step
+STEER_SHARE, STEER_FACTOR, STEER_RAISES = 0.1, 10.0, 12
 
 
 def _violation(rows: np.ndarray) -> float:
@@ -76,17 +83,25 @@ class _Point:
         return self.f + nu * _violation(self.rows)
 
 
-def _step(point: _Point, B: np.ndarray, delta: float, nu: float):
-    """The QP's step d, its slack t and the multipliers of all rows (zeros for the rows left out)."""
+def _step(point: _Point, B: np.ndarray, delta: float, nu: float, feasibility: bool = False):
+    """The QP's step d, its slack t and the multipliers of all rows (zeros for the rows left out).
+    ``feasibility``: the QP without the objective (min t alone): the least slack any step within Δ leaves."""
     z, g = point.z, point.gradient
+    if feasibility:
+        g, B, nu = np.zeros_like(g), np.zeros_like(B), 1.0
     keep = np.flatnonzero(point.rows > -ROW_MARGIN)
     c, J = point.rows[keep], point.jacobian[keep]
     n = len(z)
 
+    # the QP's objective divided by its size (SLSQP's tolerance is absolute: a hot spot's gradient at 10⁵
+    # of its start's scale, or a steered ν, left its steps short of feasibility and its rows violated)
+    size = max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)
+
     def fun(y):
         d = y[:n]
         Bd = B @ d
-        return float(g @ d + 0.5 * d @ Bd + nu * y[n]), np.concatenate([g + Bd, [nu]])
+        return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size,
+                np.concatenate([g + Bd, [nu]]) / size)
 
     gap = np.hstack([-J, np.ones((len(c), 1))])
     constraints = [{"type": "ineq", "fun": lambda y: y[n] - c - J @ y[:n], "jac": lambda y: gap}] if len(c) else []
@@ -107,6 +122,23 @@ def _step(point: _Point, B: np.ndarray, delta: float, nu: float):
             lam_active, _ = nnls(J[np.ix_(active, np.flatnonzero(free))].T, -(g + B @ d)[free])
             lam[keep[active]] = lam_active
     return d, t, lam
+
+
+def _steer(point: _Point, B: np.ndarray, delta: float, nu: float, d, t, lam):
+    """Raise ν until the step removes at least ``STEER_SHARE`` of the linearized violation that the best
+    step within Δ can remove (the steering rule of Byrd, Nocedal & Waltz 2008): (d, t, λ, ν). Without
+    it, where the objective's gradient outweighs ν (a hot spot's clear at 10⁵× its start's scale), the QP
+    bought objective with slack: the step stayed outside the goals, or left them further behind."""
+    violation = max(0.0, float(np.max(point.rows))) if len(point.rows) else 0.0
+    if t <= MERIT_SLACK or violation <= MERIT_SLACK:
+        return d, t, lam, nu
+    least = _step(point, B, delta, nu, feasibility=True)[1]
+    for _ in range(STEER_RAISES):
+        if violation - t >= STEER_SHARE * (violation - least) - ACTIVE:
+            break
+        nu *= STEER_FACTOR
+        d, t, lam = _step(point, B, delta, nu)
+    return d, t, lam, nu
 
 
 def _bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray, first: bool) -> np.ndarray:
@@ -134,6 +166,7 @@ def sqp(run, z0):
     reason, converged = "iteration limit reached", False
     for _trial in range(2 * run.max_iterations):
         d, t, lam = _step(point, B, delta, nu)
+        d, t, lam, nu = _steer(point, B, delta, nu, d, t, lam)
         nu = max(nu, NU_MARGIN * float(lam.sum()))
         predicted = -(point.gradient @ d + 0.5 * d @ B @ d) + nu * (_violation(point.rows) - max(0.0, t - MERIT_SLACK))
         size = float(np.max(np.abs(d))) if len(d) else 0.0
