@@ -54,6 +54,7 @@ PREDICTED_TOLERANCE = 1e-10  # ... as does a predicted merit decrease below this
 DAMPING = 0.2  # Powell's damped BFGS update
 QP_ITERATIONS = 200
 ACTIVE = 1e-7  # a QP row within this of its bound counts as active for the multipliers
+QP_FEASIBLE = 1e-6  # a QP solution whose rows break their bound by more is solved again, scaled
 # _steer: a step must remove STEER_SHARE of the linearized violation the best step can; ν grows by
 # STEER_FACTOR at most STEER_RAISES times per step
 STEER_SHARE, STEER_FACTOR, STEER_RAISES = 0.1, 10.0, 12
@@ -93,24 +94,27 @@ def _step(point: _Point, B: np.ndarray, delta: float, nu: float, feasibility: bo
     c, J = point.rows[keep], point.jacobian[keep]
     n = len(z)
 
-    # the QP's objective divided by its size (SLSQP's tolerance is absolute: a hot spot's gradient at 10⁵
-    # of its start's scale, or a steered ν, left its steps short of feasibility and its rows violated)
-    size = max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)
-
-    def fun(y):
-        d = y[:n]
-        Bd = B @ d
-        return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size,
-                np.concatenate([g + Bd, [nu]]) / size)
-
     gap = np.hstack([-J, np.ones((len(c), 1))])
     constraints = [{"type": "ineq", "fun": lambda y: y[n] - c - J @ y[:n], "jac": lambda y: gap}] if len(c) else []
     lower, upper = np.maximum(-delta, -z), np.minimum(delta, 1.0 - z)
+    bounds = list(zip(np.append(lower, 0.0), np.append(upper, np.inf), strict=True))
     y0 = np.zeros(n + 1)
     y0[n] = max(0.0, float(np.max(c))) if len(c) else 0.0
-    res = minimize(fun, y0, jac=True, method="SLSQP", constraints=constraints,
-                   bounds=list(zip(np.append(lower, 0.0), np.append(upper, np.inf), strict=True)),
-                   options={"maxiter": QP_ITERATIONS, "ftol": 1e-12})
+    # SLSQP's tolerance is absolute: where the objective's gradient or a steered ν is large (a hot spot's
+    # clear at 10⁵ of its start's scale) it stopped with its rows violated; then the QP is solved again
+    # with its objective divided by that size
+    for size in (1.0, max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)):
+        def fun(y, size=size):
+            d = y[:n]
+            Bd = B @ d
+            return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size,
+                    np.concatenate([g + Bd, [nu]]) / size)
+
+        res = minimize(fun, y0, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
+                       options={"maxiter": QP_ITERATIONS, "ftol": 1e-12})
+        broken = float(np.max(c + J @ res.x[:n] - res.x[n])) if len(c) else 0.0
+        if broken <= QP_FEASIBLE:  # (SLSQP's "positive directional derivative" at a feasible point is its end)
+            break
     d = np.clip(res.x[:n], lower, upper)
     t = max(0.0, float(res.x[n]))
     lam = np.zeros(len(point.rows))
