@@ -945,17 +945,15 @@ def test_a_last_stage_that_gains_starts_another_pass_of_cycles_and_last_stage(tw
 
 
 @pytest.mark.parametrize("outweighed", [1.0, 1e-4, 1e-6])
-def test_a_polish_reaches_the_goals_when_the_objectives_gradient_outweighs_their_penalty(outweighed):
+def test_a_polish_reaches_the_goals_when_the_objectives_gradient_outweighs_their_penalty(two_lamps, outweighed):
     """A polish from below the desk goal ends meeting it at the least power (the desk lamp alone) in a few
     iterations, even when the objective's gradient is 10⁴–10⁶ times its start's scale (``outweighed``:
     the run's objective scale shrunk, as a hot spot's clear outgrows the baseline's): the steered penalty
     weight makes each step remove the linearized violation. Before, the QP bought objective with slack and
     the polish ended at zero power (10⁻⁴) or where it began (10⁻⁶), outside the goal."""
-    lamps = [PointLight("Lamp", (1.5, 1.5, 2.3), 100.0), PointLight("Corner", (0.3, 2.7, 2.3), 100.0)]
-    model = RadiosityModel(office(lamps), SETTINGS)
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    problem = problem_of(model, free, LEAST_POWER, [DESK_GOAL])
-    optimum = 300.0 / desk_min_lux_per_watt(model, [1.0, 0.0])
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    optimum = 300.0 / desk_min_lux_per_watt(two_lamps, [1.0, 0.0])
     z0 = problem.variables.to_unit(np.array([0.5 * optimum, 0.2 * optimum]))
     run = Run(problem, "polish", 20, None, 1000.0, 0.0)
     run.f_scale *= outweighed

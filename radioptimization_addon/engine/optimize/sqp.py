@@ -60,8 +60,9 @@ QP_FEASIBLE = 1e-6  # a QP solution whose rows break their bound by more is solv
 STEER_SHARE, STEER_FACTOR, STEER_RAISES = 0.1, 10.0, 12
 
 
-def _violation(rows: np.ndarray) -> float:
-    return max(0.0, float(np.max(rows)) - MERIT_SLACK) if len(rows) else 0.0
+def _violation(rows: np.ndarray, slack: float = MERIT_SLACK) -> float:
+    """The rows' largest violation beyond ``slack`` (the merit's; 0: the plain largest violation)."""
+    return max(0.0, float(np.max(rows)) - slack) if len(rows) else 0.0
 
 
 class _Point:
@@ -103,7 +104,8 @@ def _step(point: _Point, B: np.ndarray, delta: float, nu: float, feasibility: bo
     # SLSQP's tolerance is absolute: where the objective's gradient or a steered ν is large (a hot spot's
     # clear at 10⁵ of its start's scale) it stopped with its rows violated; then the QP is solved again
     # with its objective divided by that size
-    for size in (1.0, max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)):
+    scale = max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)
+    for size in (1.0, scale) if scale > 1.0 else (1.0,):  # (at size 1 the second solve would be the first)
         def fun(y, size=size):
             d = y[:n]
             Bd = B @ d
@@ -133,7 +135,7 @@ def _steer(point: _Point, B: np.ndarray, delta: float, nu: float, d, t, lam):
     step within Δ can remove (the steering rule of Byrd, Nocedal & Waltz 2008): (d, t, λ, ν). Without
     it, where the objective's gradient outweighs ν (a hot spot's clear at 10⁵× its start's scale), the QP
     bought objective with slack: the step stayed outside the goals, or left them further behind."""
-    violation = max(0.0, float(np.max(point.rows))) if len(point.rows) else 0.0
+    violation = _violation(point.rows, 0.0)
     if t <= MERIT_SLACK or violation <= MERIT_SLACK:
         return d, t, lam, nu
     least = _step(point, B, delta, nu, feasibility=True)[1]
