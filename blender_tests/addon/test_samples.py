@@ -27,9 +27,11 @@ def test_sample_optimizes_out_of_the_box_and_meets_its_goals(blend, tmp_path):
     assert proc.returncode == 0, proc.stderr
     r = json.loads(rep.read_text())
     assert r["elements"] > 1000 and r["result"]["method"] != "solve-only"
-    # method auto's last stage: reported on the design's own model, its brightest sides recast
+    # method auto's last stage: reported on the design's own model, its brightest sides recast (and at most
+    # as many more per goal: those that decide a lower bound)
     if r["result"]["method"] == "auto":
-        assert 0 < r["result"]["recast_sides"] <= 800 and r["result"]["recast_rays"] == 8192
+        assert 0 < r["result"]["recast_sides"] <= 800 * (1 + len(r["constraints"]))
+        assert r["result"]["recast_rays"] == 8192
         assert r["result"]["start_method"].endswith("recast and polished")
     else:
         assert r["result"]["recast_sides"] == 0 and r["result"]["recast_rays"] == 0

@@ -8,7 +8,7 @@ import scipy.sparse as sp
 from radioptimization_addon.engine import shapes
 from radioptimization_addon.engine.errors import InputError
 from radioptimization_addon.engine.form_factors import with_rows_replaced
-from radioptimization_addon.engine.optimize.recast import RECAST_STAGE, hot_sides
+from radioptimization_addon.engine.optimize.recast import DECIDING_BAND, RECAST_STAGE, deciding_sides, hot_sides
 from radioptimization_addon.engine.radiosity import RadiosityModel, Settings
 from radioptimization_addon.engine.scene import PointLight, Scene
 from radioptimization_addon.engine.spec import parse_sections
@@ -131,6 +131,65 @@ def test_hot_sides_are_the_brightest_by_luminance_squared_times_area():
     # the lamp lights the ceiling above it most: it is among them
     ceiling = np.nonzero(model.elements.object_mask(["Ceiling"])[model.side_element])[0]
     assert np.intersect1d(sides, ceiling).size > 0
+
+
+MIN_GOAL = [{"objects": ["Desk"], "quantity": "illuminance", "stat": "min", "op": ">=", "value": 200.0}]
+
+
+def test_the_sides_deciding_a_min_goal_are_its_least_lit_and_recast_count_their_light_as_many_rays_do():
+    """deciding_sides: the desk elements within DECIDING_BAND of its least lit one (an average goal and a
+    cap have none); recast, their gathered light is the many-ray model's, not the few-ray count."""
+    settings = {"max_element_size": 0.2, "rays_per_side": 8}
+    problem = StudyDriver(parse_sections(FREE, TERMS, MIN_GOAL, settings=settings), scene=desk_room()).set_up()
+    model, goal = problem.model, problem.goals[0]
+    at_50 = problem.evaluate(np.array([50.0])).goal_exact[0]
+    ev = problem.evaluate(np.array([50.0 * 200.0 / at_50]))  # the desk's least lit element at 200 lx
+    lux = goal.element_values(ev.measures)
+    assert lux.min() == pytest.approx(200.0, rel=1e-9)
+    near = goal.elements[lux <= 200.0 * (1.0 + DECIDING_BAND)]
+    sides = deciding_sides(problem, ev, 800)
+    assert np.array_equal(sides, np.sort(model.primary[near]))
+    assert 1 < len(sides) < goal.count
+    least = model.primary[goal.elements[np.argmin(lux)]]
+    assert np.array_equal(deciding_sides(problem, ev, 1), [least])  # at most count per goal, the nearest first
+    for goal in (GOAL, [{**MIN_GOAL[0], "stat": "max", "op": "<=", "value": 1.02 * float(lux.max())}]):
+        other = StudyDriver(parse_sections(FREE, TERMS, goal, settings=settings), scene=desk_room()).set_up()
+        assert deciding_sides(other, other.evaluate(ev.x), 800).size == 0
+
+    fine = RadiosityModel(desk_room(), Settings(max_element_size=0.2, rays_per_side=1024))
+    recast = model.with_sides_recast(sides, 4096)
+    elements = model.side_element[sides]
+
+    def indirect(m):
+        sol = m.solve()
+        return (sol.irradiance - sol.direct)[sides, 1]
+
+    assert np.array_equal(fine.side_element[sides], elements)
+    truth = indirect(fine)
+    err = {name: float(np.sqrt(np.mean((indirect(m) - truth) ** 2)) / truth.mean())
+           for name, m in (("coarse", model), ("recast", recast))}
+    assert err["recast"] < 0.4 * err["coarse"], err
+
+
+def test_the_recast_polish_finishes_on_a_goal_the_search_left_inside_its_tolerance():
+    """A design 0.7% under an average goal is met (within 1%); least power presses against the goal, so a
+    polish keeps it there (its best point seen), and the finish, the recast stage's polish, ends on it."""
+    from radioptimization_addon.engine.optimize import optimize
+    from radioptimization_addon.engine.optimize.run import STRICT_VIOLATION
+
+    design = parse_sections(FREE, TERMS, GOAL, optimizer={"workers": 1},
+                            settings={"max_element_size": 0.5, "rays_per_side": 32})
+    problem = StudyDriver(design, scene=desk_room()).set_up()
+    at_50 = problem.evaluate(np.array([50.0])).goal_exact[0]
+    under = np.array([50.0 * 0.993 * 200.0 / at_50])
+    start = problem.evaluate(under)
+    assert start.goals_met and start.goal_exact[0] == pytest.approx(0.993 * 200.0, rel=1e-6)
+    z = problem.variables.to_unit(under)
+    ends = {m: optimize(problem, options=design.optimizer, plan=[(m, z)]) for m in ("polish", "finish")}
+    assert ends["polish"].goals[0].achieved < 0.995 * 200.0
+    finished = ends["finish"].goals[0].achieved
+    assert 200.0 * (1 - STRICT_VIOLATION) <= finished <= 200.0 * 1.001
+    assert ends["finish"].x[0] == pytest.approx(50.0 * finished / at_50, rel=1e-6)
 
 
 @pytest.mark.parametrize("value", [-1, 1.5, "many"])

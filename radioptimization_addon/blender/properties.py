@@ -399,8 +399,9 @@ class RADIOPT_PG_scene(bpy.types.PropertyGroup):
     recast_sides: IntProperty(name="Recast Sides", default=800, min=_OPTIMIZER["recast_sides"].lo,
                               max=_OPTIMIZER["recast_sides"].hi, soft_max=5000,
                               description="After the search, cast the form factors of the design's this many "
-                                          "brightest element sides again with 8192 rays each and polish the design "
-                                          "on that model (0: off)")
+                                          "brightest element sides (and of up to as many per min or uniformity "
+                                          "goal: the elements that decide it) again with 8192 rays "
+                                          "each and finish the design on that model (0: off)")
     seed: IntProperty(name="Seed", default=0, min=_RANGE["seed"].lo, max=_RANGE["seed"].hi,
                       description="Seed for ray sampling and multi-start")
     normalize_terms: BoolProperty(

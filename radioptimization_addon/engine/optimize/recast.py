@@ -24,6 +24,27 @@ design's ratio spread less over five seeds' models (0.53% against 0.91%), but th
 to four digits, 1.5 s later. The sides come from the design: from the sides nearest each light
 instead, the ratio's spread was unchanged.
 
+The sides that decide a lower bound are recast too (``deciding_sides``): a ``min >=`` over the desks
+is set by its least lit element, whose gathered light at 128 rays is a count of a few per bright side
+(no hot side is ever among them), so the search's design meets it where that element's own rays fell
+short or long. Each ``min >=`` or ``uniformity >=`` goal's elements whose row lies within
+``DECIDING_BAND`` of its largest (the binding element and those the noise could put in its place; at
+most ``recast_sides`` per goal) get their own rows cast again. Measured on *open_office* (least power,
+every desk ≥ 300 lx; seeds 0–4): a default design meets its goal at 300 lx on its own recast model and
+at 283–296 lx on the others' (the desks' minimum moved by the model), 291–299 lx with the deciding sides
+recast (19–53 of them); the defaults spread 0.44% instead of 1.04%, and every seed's needs less power
+(objective 2.720–2.732 against 2.728–2.757). Caps (``max <=``, ``ratio <=``) are left to the hot sides:
+their deciding elements recast as well (857 more sides on the conference room's *clear*), the designs
+read their caps no nearer two 1,024-ray models' values than before (those two themselves 3.5% apart on
+*private*'s ratio), each run took 10–25 s longer, and *clear*'s defaults spread 1.44% instead of 0.77%.
+
+The polish there is a *finish* (``run.Run``'s method "finish": sqp that counts a point as meeting
+its goals only within ``run.STRICT_VIOLATION``, 0.2%, of them instead of the 1% a goal is met within):
+it ends on the goals' bounds, not where the search left it inside the 1%. Without it a search's design
+0.7% under a goal that least power presses against stayed there, 0.7% cheaper than one on the bound:
+on the Cornell box (least power, the floor's average ≥ 200 lx) seed 0 ended at 198.6 lx and seeds 1–4
+at 199.8–200.0, a 1.04% spread of the defaults made of that alone (0.66% with the finish).
+
 The search ranks its designs on its own model, and two designs in different basins that it scores
 alike need not stay in that order once each counts its own light well: on *private* the designs come
 in near-equal mirror pairs and lamp choices (lamp 1 with the west spot up, lamp 2 with the east spot
@@ -49,6 +70,8 @@ RECAST_RAYS = 8192  # rays per recast side (64× the default rays_per_side): 800
 RECAST_STAGE = "recast model, polish"  # the polish's iterations' stage (IterationInfo.stage)
 # runner_up: how far (relative) above the best design's objective the search's best in another basin may be
 RUNNER_UP_WITHIN = 0.05
+# deciding_sides: an element-wise goal's elements whose normalized row is within this of its largest
+DECIDING_BAND = 0.05
 
 
 def hot_sides(model: RadiosityModel, solution: Solution, count: int) -> np.ndarray:
@@ -58,6 +81,23 @@ def hot_sides(model: RadiosityModel, solution: Solution, count: int) -> np.ndarr
     score = y * y * model.elements.area[model.side_element]
     order = np.argsort(-score, kind="stable")[:count]
     return np.sort(order[score[order] > 0])
+
+
+def deciding_sides(problem: BoundProblem, ev, count: int) -> np.ndarray:
+    """The visible sides of the elements that decide the lower bounds (``min >=``, ``uniformity >=`` over
+    faces; a work plane's points gather their own rays) at the evaluated design ``ev``: per goal, those
+    whose row c_i lies within ``DECIDING_BAND`` of the goal's largest, at most ``count``, the largest
+    first (indices into the model's active sides, sorted)."""
+    picked = [np.zeros(0, dtype=np.int64)]
+    for g in problem.goals:
+        if not g.elementwise or g.plane is not None or g.goal.op != ">=":
+            continue
+        c = g.element_constraints(ev.measures)
+        near = np.flatnonzero(c >= c.max() - DECIDING_BAND)
+        near = near[np.argsort(-c[near], kind="stable")][:count]
+        picked.append(problem.model.primary[g.elements[near]])
+    sides = np.concatenate(picked)
+    return np.unique(sides[sides >= 0])
 
 
 def runner_up(problem: BoundProblem, result: OptimizationResult) -> int | None:
@@ -86,7 +126,7 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     evaluations, seconds) adds the polishes' to the search's; its winning start is the search's start
     whose design won, with ``, recast and polished`` after its method. ``callback`` gets the polishes'
     iterations numbered on from ``iterations_seen`` (the last the search gave it)."""
-    sides = _hot_sides_of(problem, result, result.x, options)
+    sides = _sides_of(problem, result, result.x, options)
     too_big = _memory_warning(problem, sides)
     if too_big is not None:
         return problem, replace(result, warnings=[*result.warnings, too_big])
@@ -94,7 +134,7 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     kept, index, runs = (recast, run), result.best_start, [run]
     other = None if run.cancelled else runner_up(problem, result)  # (a stop in the first polish ends it)
     if other is not None:
-        sides = _hot_sides_of(problem, result, result.start_designs[other], options)
+        sides = _sides_of(problem, result, result.start_designs[other], options)
         if _memory_warning(problem, sides) is None:
             second = _recast_one(problem, sides, result.start_designs[other], options, callback, seen)
             runs.append(second[1])
@@ -130,12 +170,18 @@ def recast_and_polish(problem: BoundProblem, result: OptimizationResult, options
     )
 
 
-def _hot_sides_of(problem: BoundProblem, result: OptimizationResult, x: np.ndarray,
-                  options: OptimizerOptions) -> np.ndarray:
-    """``hot_sides`` of design ``x`` (the result's own solution for its design, else ``x`` solved cold)."""
+def _sides_of(problem: BoundProblem, result: OptimizationResult, x: np.ndarray,
+              options: OptimizerOptions) -> np.ndarray:
+    """The sides to recast for design ``x``: its ``hot_sides`` (from the result's own solution for its
+    design, else ``x`` solved cold) and the ``deciding_sides`` of its lower bounds."""
     problem.reset()
-    solution = result.solution if x is result.x else problem.evaluate(x).solution
-    return hot_sides(problem.model, solution, options.recast_sides)
+    lower = any(g.elementwise and g.goal.op == ">=" for g in problem.goals)
+    ev = problem.evaluate(x) if x is not result.x or lower else None
+    solution = result.solution if x is result.x else ev.solution
+    sides = hot_sides(problem.model, solution, options.recast_sides)
+    if ev is None:
+        return sides
+    return np.union1d(sides, deciding_sides(problem, ev, options.recast_sides))
 
 
 def _memory_warning(problem: BoundProblem, sides: np.ndarray) -> str | None:
@@ -164,6 +210,6 @@ def _recast_one(problem: BoundProblem, sides: np.ndarray, x: np.ndarray, options
         seen[0] += 1
         return callback(replace(info, iteration=seen[0], stage=RECAST_STAGE, search_done=1.0))
 
-    run = optimize(recast, options=polish, plan=[("polish", recast.variables.to_unit(x))],
+    run = optimize(recast, options=polish, plan=[("finish", recast.variables.to_unit(x))],
                    callback=report if callback else None)
     return recast, run, seen[0]

@@ -1,7 +1,8 @@
 """What every optimizer method shares (multistart.py runs them): the normalized view of a BoundProblem
 (z ∈ [0, 1]ⁿ, the objective over its scale, goal residuals over their scales), the iteration record and
 the user's callback, and the best design seen so far (ranked: first the designs whose goals are all
-satisfied, by objective; then the least violation)."""
+satisfied, by objective; then the least violation; a *finish*, the recast stage's polish, counts a goal
+satisfied only within ``STRICT_VIOLATION`` of it: recast.py)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,10 @@ from ..errors import Cancelled
 from . import constrained, penalty, sqp
 from .evaluation import BoundProblem, Evaluation
 from .penalty import PAPER_CLAMP
+
+# method "finish" (recast.py): a point meets its goals, for its run's best, only within this normalized
+# violation of every one (twice sqp's MERIT_SLACK, which sqp's steps may leave), not the 1% they are met within
+STRICT_VIOLATION = 2 * sqp.MERIT_SLACK
 
 
 class Stop(Exception):
@@ -40,10 +45,11 @@ class Run:
     """Bookkeeping shared by the methods: normalized functions, iteration callback, best so far."""
 
     def __init__(self, problem: BoundProblem, method, max_iterations, callback, penalty_weight, t_start):
-        """``method``: one of problem.METHODS but auto, or "polish" (method auto's name for an sqp start
-        from a hop: sqp.py)."""
+        """``method``: one of problem.METHODS but auto, "polish" (method auto's name for an sqp start
+        from a hop: sqp.py) or "finish" (sqp ranking its points by ``STRICT_VIOLATION``: recast.py)."""
         self.p = problem
-        method = "sqp" if method == "polish" else method
+        self.strict = method == "finish"
+        method = "sqp" if method in ("polish", "finish") else method
         self.method = method
         self.max_iterations = max_iterations
         self.callback = callback
@@ -62,9 +68,8 @@ class Run:
         self.clamp = PAPER_CLAMP if method == "paper" else 0.0  # the paper method keeps z in [ε, 1 − ε]
 
     # ---- bookkeeping ----
-    @staticmethod
-    def rank(ev: Evaluation) -> tuple:
-        if ev.goals_met:
+    def rank(self, ev: Evaluation) -> tuple:
+        if ev.goals_met and (not self.strict or ev.worst_violation <= STRICT_VIOLATION):
             return (0, ev.objective)
         return (1, ev.worst_violation)
 
