@@ -32,7 +32,7 @@ short or long. Each ``min >=`` or ``uniformity >=`` goal's elements whose row li
 most ``recast_sides`` per goal) get their own rows cast again. Measured on *open_office* (least power,
 every desk ≥ 300 lx; seeds 0–4): a default design meets its goal at 300 lx on its own recast model and
 at 283–296 lx on the others' (the desks' minimum moved by the model), 291–299 lx with the deciding sides
-recast (19–53 of them); the defaults spread 0.44% instead of 1.04%, and every seed's needs less power
+recast (19–53 of them); the defaults spread 0.43% instead of 1.04%, and every seed's needs less power
 (objective 2.720–2.732 against 2.728–2.757). Caps (``max <=``, ``ratio <=``) are left to the hot sides:
 their deciding elements recast as well (857 more sides on the conference room's *clear*), the designs
 read their caps no nearer two 1,024-ray models' values than before (those two themselves 3.5% apart on
@@ -70,7 +70,7 @@ RECAST_RAYS = 8192  # rays per recast side (64× the default rays_per_side): 800
 RECAST_STAGE = "recast model, polish"  # the polish's iterations' stage (IterationInfo.stage)
 # runner_up: how far (relative) above the best design's objective the search's best in another basin may be
 RUNNER_UP_WITHIN = 0.05
-# deciding_sides: an element-wise goal's elements whose normalized row is within this of its largest
+# deciding_sides: a lower bound's elements whose normalized row is within this of its largest
 DECIDING_BAND = 0.05
 
 
@@ -89,15 +89,18 @@ def deciding_sides(problem: BoundProblem, ev, count: int) -> np.ndarray:
     whose row c_i lies within ``DECIDING_BAND`` of the goal's largest, at most ``count``, the largest
     first (indices into the model's active sides, sorted)."""
     picked = [np.zeros(0, dtype=np.int64)]
-    for g in problem.goals:
-        if not g.elementwise or g.plane is not None or g.goal.op != ">=":
-            continue
+    for g in filter(_lower_bound_on_faces, problem.goals):
         c = g.element_constraints(ev.measures)
         near = np.flatnonzero(c >= c.max() - DECIDING_BAND)
         near = near[np.argsort(-c[near], kind="stable")][:count]
         picked.append(problem.model.primary[g.elements[near]])
     sides = np.concatenate(picked)
     return np.unique(sides[sides >= 0])
+
+
+def _lower_bound_on_faces(goal) -> bool:
+    """A ``min >=`` or ``uniformity >=`` goal over faces (a BoundGoal): one that ``deciding_sides`` reads."""
+    return goal.elementwise and goal.plane is None and goal.goal.op == ">="
 
 
 def runner_up(problem: BoundProblem, result: OptimizationResult) -> int | None:
@@ -175,7 +178,7 @@ def _sides_of(problem: BoundProblem, result: OptimizationResult, x: np.ndarray,
     """The sides to recast for design ``x``: its ``hot_sides`` (from the result's own solution for its
     design, else ``x`` solved cold) and the ``deciding_sides`` of its lower bounds."""
     problem.reset()
-    lower = any(g.elementwise and g.goal.op == ">=" for g in problem.goals)
+    lower = any(map(_lower_bound_on_faces, problem.goals))
     ev = problem.evaluate(x) if x is not result.x or lower else None
     solution = result.solution if x is result.x else ev.solution
     sides = hot_sides(problem.model, solution, options.recast_sides)
