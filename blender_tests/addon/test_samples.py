@@ -28,9 +28,11 @@ def test_sample_optimizes_out_of_the_box_and_meets_its_goals(blend, tmp_path):
     r = json.loads(rep.read_text())
     assert r["elements"] > 1000 and r["result"]["method"] != "solve-only"
     # method auto's last stage: reported on the design's own model, its brightest sides recast (and at most
-    # as many more per goal: those that decide a lower bound)
+    # as many more per lower bound over faces: the sides that decide it)
     if r["result"]["method"] == "auto":
-        assert 0 < r["result"]["recast_sides"] <= 800 * (1 + len(r["constraints"]))
+        lower = [c for c in r["constraints"] if c["stat"] in ("min", "uniformity") and c["op"] == ">="
+                 and "work_plane" not in c]
+        assert 0 < r["result"]["recast_sides"] <= 800 * (1 + len(lower))
         assert r["result"]["recast_rays"] == 8192
         assert r["result"]["start_method"].endswith("recast and polished")
     else:
