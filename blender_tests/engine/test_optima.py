@@ -27,6 +27,7 @@ from radioptimization_addon.engine.optimize.hops import (
 )
 from radioptimization_addon.engine.optimize.multistart import (
     DISTINCT,
+    NEAR_REPEAT,
     SEARCH_CYCLES,
     SEARCH_PASSES,
     _other_lamps,
@@ -478,6 +479,37 @@ def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeyp
         assert copy.rank == original.rank and copy.evaluations == 0
     np.testing.assert_array_equal(fresh.x, by_index[2].x)
     assert fresh.objective == by_index[2].objective and fresh.evaluations > 0
+
+
+def test_a_polish_from_within_near_repeat_of_an_earlier_one_is_not_run_again(two_lamps, monkeypatch):
+    """A polish whose point is within NEAR_REPEAT of an earlier polish's (same iterations) takes that one's
+    outcome without running, in the same list and across lists; one farther away runs, as does a start
+    of another method from the near point. What running the near polish would give is that outcome to
+    well within the 10⁻⁴ the rule leans on."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    ran = []
+
+    def counted(problem, index, *args, **kwargs):
+        ran.append(index)
+        return _run_start(problem, index, *args, **kwargs)
+
+    monkeypatch.setattr(multistart, "_run_start", counted)
+    a = np.array([0.9, 0.2])
+    near, far = a + [0.6 * NEAR_REPEAT, -0.9 * NEAR_REPEAT], a + [3 * NEAR_REPEAT, 0.0]
+    outcomes = []
+    with _Starts(problem, 1, 1000.0, None, 0.0) as starts:
+        starts.run([(0, "polish", a, 30, True), (1, "polish", near, 30, True), (2, "polish", far, 30, True)],
+                   outcomes)
+        starts.run([(3, "polish", near.copy(), 30, True), (4, "lbfgsb", near, 30, True),
+                    (5, "polish", near, 20, True)], outcomes)
+    assert sorted(ran) == [0, 2, 4, 5]
+    by_index = {o.index: o for o in outcomes}
+    assert [by_index[i].repeat_of for i in range(6)] == [None, 0, None, 0, None, None]
+    fresh = _run_start(problem, 1, "polish", near, 30, True, 1000.0)
+    assert fresh.evaluations > 0 and by_index[1].evaluations == 0
+    assert abs(fresh.objective - by_index[1].objective) <= 1e-4 * abs(fresh.objective)
+    assert np.max(np.abs(fresh.z - by_index[1].z)) <= 1e-3
 
 
 def test_a_polish_that_takes_no_step_does_not_win_over_the_design_it_started_from(two_lamps, monkeypatch):

@@ -14,7 +14,8 @@ points drawn uniformly in the normalized box with ``numpy.random.default_rng(see
 Method ``auto`` (the default) searches in four stages, each start from a reset problem (no cached
 evaluation, cold warm-starts; the hops' column cache keeps only solves that start cold, the same bits
 in any process), so a start's result does not depend on which process ran it, and a start that
-repeats one run before (the same method, point, iterations and penalty) takes that one's outcome:
+repeats one run before (the same method, point, iterations and penalty; a polish from within
+``NEAR_REPEAT`` of an earlier polish's point) takes that one's outcome:
 
 1. the starts of ``start_plan``: ``lbfgsb`` (augmented Lagrangian rounds) and the ``paper`` method (its
    stiff penalty) from the scene's values, further starts alternating from the random points, each at
@@ -143,6 +144,14 @@ REPOLISH_GAIN = 2e-3
 HOP_GAIN = 2e-3
 SEARCH_CYCLES = 2
 SEARCH_PASSES = 3
+# A polish whose point is within this (max over normalized coordinates) of an earlier polish's, with the
+# same iterations, repeats it (_Starts.run): sqp from there ends where that one ended. Measured on the
+# conference room (*private* seed 0, *clear* seeds 0 and 3, 47 polishes): 13 polishes started within
+# 1.2·10⁻⁴ of an earlier one (hops of a design the search had reached twice, 7·10⁻⁵ apart), and each
+# ended within 1.3·10⁻⁵ (relative) of that one's objective; 17.8 s of the 139 s its starts took in one
+# process. Not for hops: their SLSQP power solves ended 7% apart from points 10⁻⁶ apart.
+NEAR_REPEAT = 1e-3
+NEAR_REPEAT_METHODS = ("polish",)
 # Hops' power subproblems: their method (SLSQP: the goals as constraints, whose rows on the powers are one
 # matrix; measured on the conference room's *private*, seed 0, 30 hops from the default's design: 1.1 s
 # and the best hop −4.16, against 16.9 s and −3.95 with lbfgsb's augmented Lagrangian rounds)
@@ -410,7 +419,9 @@ class _Starts:
     before (the same method, point, iterations and penalty: a turn clipped onto the range's edge that an
     edge hop also makes, a polish of a design that its last polish left where it was) is not run again:
     its outcome is the earlier one's under its own index (``repeat_of``), which is what running it would
-    give, bit for bit."""
+    give, bit for bit. A polish within ``NEAR_REPEAT`` of an earlier polish's point repeats it too (a hop
+    of a design the search reached twice, a few 10⁻⁵ apart): its outcome is that one's, which running
+    it gives to ~10⁻⁵."""
 
     def __init__(self, problem: BoundProblem, n_workers: int, penalty_weight: float, callback, t_start: float):
         self.problem, self.n_workers, self.penalty_weight = problem, n_workers, penalty_weight
@@ -419,6 +430,22 @@ class _Starts:
         self.problem_file: str | None = None
         self.reported = 0  # iterations the callback was told of
         self.known: dict[tuple, _Outcome] = {}  # outcomes by _repeat_key
+        self.points: dict[tuple, list] = {}  # per (method, iterations, ...) its starts' (z0, key) (_near_repeat)
+
+    def _near_repeat(self, start: tuple) -> tuple:
+        """``start``'s repeat key (``_repeat_key``); for a method of ``NEAR_REPEAT_METHODS``, the key of
+        the first start of that method, iterations and penalty whose point is within ``NEAR_REPEAT`` of
+        its own, when one was planned before (in an earlier list or earlier in this one)."""
+        key = _repeat_key(start)
+        method, z0 = start[1], np.asarray(start[2], dtype=np.float64)
+        if method not in NEAR_REPEAT_METHODS:
+            return key
+        points = self.points.setdefault((method, *key[2:]), [])
+        for z, earlier in points:
+            if np.max(np.abs(z - z0)) <= NEAR_REPEAT:
+                return earlier
+        points.append((z0.copy(), key))
+        return key
 
     def earlier(self, method: str, z0: np.ndarray, max_iterations: int) -> _Outcome | None:
         """The outcome of a start (ending at its best point) that ran before with this method, point and
@@ -460,7 +487,7 @@ class _Starts:
         *private*, seed 4, a polish round's two 150-iteration polishes ran one after the other in this
         process (9.4 + 10.1 s) while the worker waited."""
         planned = [(i, m, z0, its, keep, self.penalty_weight) for i, m, z0, its, keep in starts]
-        key_of = {a[0]: _repeat_key(a) for a in planned}
+        key_of = {a[0]: self._near_repeat(a) for a in planned}
         first_of: dict[tuple, int] = {}  # each key's first start in this list
         for a in planned:
             first_of.setdefault(key_of[a[0]], a[0])
