@@ -449,10 +449,9 @@ def test_the_default_search_is_the_same_in_one_or_two_processes(two_lamps, free)
     assert again.start_objectives == two.start_objectives[:4] and again.starts == 4
 
 
-def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeypatch):
-    """Within a stage and across stages, a start with the same method, point, iterations and penalty as
-    one run before gets that start's outcome under its own index, without running; the copy is what
-    running it gives (every start begins from a reset problem), bit for bit."""
+def counted_two_lamp_starts(two_lamps, monkeypatch):
+    """The two-lamp office's least-power problem and the list of start indices that ``_run_start`` runs
+    from now on (in the calling process)."""
     free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
     problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
     ran = []
@@ -462,6 +461,14 @@ def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeyp
         return _run_start(problem, index, *args, **kwargs)
 
     monkeypatch.setattr(multistart, "_run_start", counted)
+    return problem, ran
+
+
+def test_a_start_that_repeats_an_earlier_one_is_not_run_again(two_lamps, monkeypatch):
+    """Within a stage and across stages, a start with the same method, point, iterations and penalty as
+    one run before gets that start's outcome under its own index, without running; the copy is what
+    running it gives (every start begins from a reset problem), bit for bit."""
+    problem, ran = counted_two_lamp_starts(two_lamps, monkeypatch)
     a, b = np.array([0.9, 0.2]), np.array([0.3, 0.7])
     outcomes = []
     with _Starts(problem, 1, 1000.0, None, 0.0) as starts:
@@ -486,15 +493,7 @@ def test_a_polish_from_within_near_repeat_of_an_earlier_one_is_not_run_again(two
     outcome without running, in the same list and across lists; one farther away runs, as does a start
     of another method from the near point. What running the near polish would give is that outcome to
     well within the 10⁻⁴ the rule leans on."""
-    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
-    ran = []
-
-    def counted(problem, index, *args, **kwargs):
-        ran.append(index)
-        return _run_start(problem, index, *args, **kwargs)
-
-    monkeypatch.setattr(multistart, "_run_start", counted)
+    problem, ran = counted_two_lamp_starts(two_lamps, monkeypatch)
     a = np.array([0.9, 0.2])
     near, far = a + [0.6 * NEAR_REPEAT, -0.9 * NEAR_REPEAT], a + [3 * NEAR_REPEAT, 0.0]
     outcomes = []
@@ -976,6 +975,21 @@ def test_a_last_stage_that_gains_starts_another_pass_of_cycles_and_last_stage(tw
     assert shares == sorted(shares) and shares[-1] < 1.0
 
 
+def outweighed_polish(two_lamps, powers, iterations: int, outweighed: float, start_met: bool = False):
+    """A polish of the two-lamp office's least power from ``powers`` (W; ``start_met``: asserted to meet
+    the desk goal) with the run's objective scale times ``outweighed``: (its evaluation, converged, run)."""
+    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
+    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
+    z0 = problem.variables.to_unit(np.array(powers, dtype=float))
+    assert problem.evaluate(problem.variables.from_unit(z0)).goals_met or not start_met
+    run = Run(problem, "polish", iterations, None, 1000.0, 0.0)
+    run.f_scale *= outweighed
+    run.begin_start(0)
+    problem.reset()
+    z, converged, _ = run.solve(z0)
+    return problem.evaluate(run.x_of(z)), converged, run
+
+
 @pytest.mark.parametrize("outweighed", [1.0, 1e-4, 1e-6])
 def test_a_polish_reaches_the_goals_when_the_objectives_gradient_outweighs_their_penalty(two_lamps, outweighed):
     """A polish from below the desk goal ends meeting it at the least power (the desk lamp alone) in a few
@@ -983,18 +997,24 @@ def test_a_polish_reaches_the_goals_when_the_objectives_gradient_outweighs_their
     the run's objective scale shrunk, as a hot spot's clear outgrows the baseline's): the steered penalty
     weight makes each step remove the linearized violation. Before, the QP bought objective with slack and
     the polish ended at zero power (10⁻⁴) or where it began (10⁻⁶), outside the goal."""
-    free = [{"object": "Lamp", "variable": "power"}, {"object": "Corner", "variable": "power"}]
-    problem = problem_of(two_lamps, free, LEAST_POWER, [DESK_GOAL])
     optimum = 300.0 / desk_min_lux_per_watt(two_lamps, [1.0, 0.0])
-    z0 = problem.variables.to_unit(np.array([0.5 * optimum, 0.2 * optimum]))
-    run = Run(problem, "polish", 20, None, 1000.0, 0.0)
-    run.f_scale *= outweighed
-    run.begin_start(0)
-    problem.reset()
-    z, converged, _ = run.solve(z0)
-    ev = problem.evaluate(run.x_of(z))
+    ev, converged, run = outweighed_polish(two_lamps, [0.5 * optimum, 0.2 * optimum], 20, outweighed)
     assert ev.goals_met and converged and run.start_iterations <= 5
     assert ev.x[0] == pytest.approx(optimum, rel=1e-3) and ev.x[1] <= 1e-3 * optimum
+
+
+@pytest.mark.parametrize("outweighed", [1e-5, 1e-7, 1e-9])
+def test_a_polish_from_a_met_design_moves_when_the_objectives_gradient_is_huge(two_lamps, outweighed):
+    """From a design that meets the desk goal at twice the least power, a polish reaches the least power
+    (the desk lamp alone) also when the objective's gradient is 10⁵–10⁹ times its start's scale (the
+    living room's washer hot spot put *clear* there). SLSQP's absolute tolerance then ended the step's QP
+    at d = 0 ("success", or "inequality constraints incompatible", which the QP's slack rules out), and
+    the polish stopped where it began, the model predicting no decrease; the QP is now solved again,
+    scaled, when it gains nothing on d = 0."""
+    optimum = 300.0 / desk_min_lux_per_watt(two_lamps, [1.0, 0.0])
+    ev, _, run = outweighed_polish(two_lamps, [2.0 * optimum, 0.3 * optimum], 40, outweighed, start_met=True)
+    assert ev.goals_met and run.start_iterations >= 2
+    assert ev.x[0] == pytest.approx(optimum, rel=2e-3) and ev.x[1] <= 2e-3 * optimum
 
 
 def test_a_runs_best_point_seen_starts_at_its_own_start_not_at_the_scene(two_lamps):

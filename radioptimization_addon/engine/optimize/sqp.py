@@ -55,6 +55,7 @@ DAMPING = 0.2  # Powell's damped BFGS update
 QP_ITERATIONS = 200
 ACTIVE = 1e-7  # a QP row within this of its bound counts as active for the multipliers
 QP_FEASIBLE = 1e-6  # a QP solution whose rows break their bound by more is solved again, scaled
+QP_GAIN = 1e-9  # ... as is one that gains less than this × the QP's size (scale · Δ) on the step d = 0
 # _steer: a step must remove STEER_SHARE of the linearized violation the best step can; ν grows by
 # STEER_FACTOR at most STEER_RAISES times per step
 STEER_SHARE, STEER_FACTOR, STEER_RAISES = 0.1, 10.0, 12
@@ -102,21 +103,33 @@ def _step(point: _Point, B: np.ndarray, delta: float, nu: float, feasibility: bo
     y0 = np.zeros(n + 1)
     y0[n] = max(0.0, float(np.max(c))) if len(c) else 0.0
     # SLSQP's tolerance is absolute: where the objective's gradient or a steered ν is large (a hot spot's
-    # clear at 10⁵ of its start's scale) it stopped with its rows violated; then the QP is solved again
-    # with its objective divided by that size
+    # clear at 10⁵ of its start's scale) it stopped with its rows violated, or at y0 (no step: "success"
+    # or "inequality constraints incompatible", which the slack rules out) though the QP had a descent
+    # step; then the QP is solved again with its objective divided by that size, and that solution taken
+    # when the rows were broken, or when it is feasible and lower by more than QP_GAIN of the QP's size
     scale = max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)
-    for size in (1.0, scale) if scale > 1.0 else (1.0,):  # (at size 1 the second solve would be the first)
-        def fun(y, size=size):
+
+    def value(y):
+        d = y[:n]
+        return float(g @ d + 0.5 * d @ (B @ d) + nu * y[n])
+
+    def solve(size):
+        def fun(y):
             d = y[:n]
             Bd = B @ d
-            return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size,
-                    np.concatenate([g + Bd, [nu]]) / size)
+            return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size, np.concatenate([g + Bd, [nu]]) / size)
 
         res = minimize(fun, y0, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
                        options={"maxiter": QP_ITERATIONS, "ftol": 1e-12})
-        broken = float(np.max(c + J @ res.x[:n] - res.x[n])) if len(c) else 0.0
-        if broken <= QP_FEASIBLE:  # (SLSQP's "positive directional derivative" at a feasible point is its end)
-            break
+        return res, float(np.max(c + J @ res.x[:n] - res.x[n])) if len(c) else 0.0
+
+    res, broken = solve(1.0)
+    # (SLSQP's "positive directional derivative" at a feasible point is its end)
+    if scale > 1.0 and (broken > QP_FEASIBLE or value(res.x) >= value(y0) - QP_GAIN * scale * delta):
+        again, broken_again = solve(scale)
+        if broken > QP_FEASIBLE or (broken_again <= QP_FEASIBLE
+                                    and value(again.x) < value(res.x) - QP_GAIN * scale * delta):
+            res = again
     d = np.clip(res.x[:n], lower, upper)
     t = max(0.0, float(res.x[n]))
     lam = np.zeros(len(point.rows))
