@@ -466,6 +466,30 @@ def test_reflectance_keeps_hue_and_luminance(model):
     np.testing.assert_array_equal(state.reflectance[~mask], el.reflectance[~mask])
 
 
+def test_a_state_that_holds_a_spots_axis_and_beam_reuses_its_unit_and_the_unit_is_the_spots(model):
+    """VariableSet.state keeps each spot's last coloured units (per axis and exponent): the forward-
+    difference states of the other variables reuse the spot's, and each is the spot's c^n irradiance in
+    its colour, as computed fresh (a fresh VariableSet), bit for bit, and read-only."""
+    v = variables_of(model, FREE)
+    k = v.source_index["Spot"]
+    x = interior_point(problem_of(model, FREE))
+    base = v.state(x).units[k]
+    names = [f"{obj}:{label}" for obj, label in v.names]
+    lamp, turn = names.index("Lamp:power"), names.index("Spot:direction.u")
+    other = x.copy()
+    other[lamp] *= 1.1
+    turned = x.copy()
+    turned[turn] += 0.05
+    assert v.state(other).units[k] is base  # the spot held: its unit reused
+    moved = v.state(turned).units[k]
+    assert moved is not base and not np.array_equal(moved, base)
+    assert v.state(x).units[k] is base  # still kept after a step of its own
+    fresh = variables_of(model, FREE)
+    np.testing.assert_array_equal(fresh.state(turned).units[k], moved)
+    np.testing.assert_array_equal(fresh.state(x).units[k], base)
+    assert not base.flags.writeable
+
+
 def test_direction_stays_within_the_angle(model):
     v = variables_of(model, [{"object": "Spot", "variable": "direction", "max": 50}])
     k = v.source_index["Spot"]

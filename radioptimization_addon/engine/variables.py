@@ -61,6 +61,7 @@ from .solver import SolveInfo
 
 POWER_DEFAULT_FACTOR = 10.0  # default power upper bound = 10 × initial strength
 POWER_DEFAULT_MAX_IF_ZERO = 1000.0
+COLOURED_UNITS_KEPT = 4  # a spot's last coloured units per axis and exponent (VariableSet._coloured_unit)
 
 
 @dataclass
@@ -417,7 +418,7 @@ class VariableSet:
             spot = self.spots[k]
             direction, _, _ = self._direction(spot, x)
             n = self._exponent(spot, x)
-            return direction, n, self.model.sources[k].cosn_unit(direction, n)[:, None] * spot.color[None, :]
+            return direction, n, self._coloured_unit(k, direction, n)
 
         spots = list(self.spots)  # the spots side by side (each is its own Source's work)
         for k, (direction, n, unit) in zip(spots, self.model.transport.map(spot_unit, spots), strict=True):
@@ -426,6 +427,29 @@ class VariableSet:
         return LightingState(
             strengths, reflectance, units, self.base_flux_per_strength.copy(), directions, exponents
         )
+
+    def _coloured_unit(self, k: int, direction: np.ndarray, n: float) -> np.ndarray:
+        """Spot ``k``'s irradiance per unit strength (2N, 3) at an axis and exponent, in its colour: the
+        last ``COLOURED_UNITS_KEPT`` per spot kept (read-only). A forward-difference model
+        (BoundProblem.sensitivities) makes a state per variable, and all but a spot's own steps hold its
+        axis and beam: before, each state computed every spot's unit again (18% of a polish's time on
+        the conference room, most of it the spot's c^n at a direction its own cache had let go)."""
+        key = (np.asarray(direction, dtype=np.float64).tobytes(), float(n))
+        kept = self.__dict__.setdefault("_coloured_units", {}).setdefault(k, [])
+        for i, (known, unit) in enumerate(kept):
+            if known == key:
+                kept.append(kept.pop(i))
+                return unit
+        unit = self.model.sources[k].cosn_unit(direction, n)[:, None] * self.spots[k].color[None, :]
+        unit.flags.writeable = False
+        kept.append((key, unit))
+        del kept[:-COLOURED_UNITS_KEPT]
+        return unit
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_coloured_units", None)  # (a worker process computes its own)
+        return state
 
     def emission_unit(self, k: int) -> np.ndarray | None:
         return self._emission_unit.get(k)
