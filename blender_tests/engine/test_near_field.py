@@ -332,7 +332,7 @@ def test_a_spots_negligible_samples_are_left_out_without_changing_its_light(expo
     full = np.bincount(geo.side, weights=c**exponent * geo.g, minlength=geo.sides) * (exponent + 1) / (2 * np.pi)
     full /= geo.samples
     np.testing.assert_allclose(src.cosn_unit(axis, exponent), full, rtol=1e-9, atol=1e-9 * full.max())
-    kept = src._cosn_lit(axis, exponent)[2]
+    kept = src._cosn_lit(axis, exponent)[1]
     assert np.all(c[kept] ** exponent > COSN_NEGLIGIBLE)
     if exponent == 60.0:
         assert len(kept) < 0.8 * np.count_nonzero(c > 0)

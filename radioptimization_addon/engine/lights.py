@@ -31,6 +31,24 @@ COSN_KEPT = 2  # a cos^n spot's last evaluations kept (Source._cosn_lit)
 COSN_NEGLIGIBLE = 1e-12  # ... and the c^n below which a sample counts as unlit
 
 
+def cosn_key(direction: np.ndarray, exponent: float) -> tuple:
+    """What a cos^n spot's irradiance depends on besides its fixed geometry: its axis's bits and exponent."""
+    return np.asarray(direction, dtype=np.float64).tobytes(), float(exponent)
+
+
+def kept_last(kept: list, key, make, count: int):
+    """The value under ``key`` in ``kept`` (a list of (key, value), the newest last), moved to the end;
+    else ``make()``'s, added, the oldest dropped beyond ``count``."""
+    for i, (known, value) in enumerate(kept):
+        if known == key:
+            kept.append(kept.pop(i))
+            return value
+    value = make()
+    kept.append((key, value))
+    del kept[:-count]
+    return value
+
+
 @dataclass
 class SampleGeometry:
     """The sample points on the elements that a point source reaches (visible, not edge-on), as flat
@@ -71,12 +89,12 @@ class Source:
     emitter: Emitter | None = None  # area lights and emissive meshes, as triangles
     flux_per_strength: float = 0.0  # W of luminance-weighted flux per unit strength
     extra: dict = field(default_factory=dict)
-    # _cosn_lit's last COSN_KEPT (key, unit, at, c, c^n, side, g), the newest last
+    # _cosn_lit's last COSN_KEPT (key, (unit, at, c, c^n, side, g)), the newest last (kept_last)
     _cosn_kept: list = field(default_factory=list, repr=False, compare=False)
 
     # ---- cos^n spots: irradiance as a function of (direction, exponent) ----
     def _cosn_lit(self, direction: np.ndarray, exponent: float) -> tuple:
-        """(key, unit, at, c, c^n, side, g) at a direction and exponent: the samples ``at`` whose c^n
+        """(unit, at, c, c^n, side, g) at a direction and exponent: the samples ``at`` whose c^n
         exceeds ``COSN_NEGLIGIBLE`` (c their cosine to the axis; the others, behind the spot or far off
         its axis, count as 0: measured on the conference room's n = 25 spots, two thirds of the samples,
         whose powers were most of an evaluation's direct-light arithmetic), their c, c^n, sides and
@@ -85,36 +103,34 @@ class Source:
         design whose other variables moved (a power change) does not evaluate this spot again, and
         forward differences (BoundProblem.sensitivities: a step of this spot's direction, then one of
         another variable at this spot's design) evaluate it once per step of its own."""
-        key = (np.asarray(direction, dtype=np.float64).tobytes(), float(exponent))
-        for i, kept in enumerate(self._cosn_kept):
-            if kept[0] == key:
-                self._cosn_kept.append(self._cosn_kept.pop(i))
-                return kept
-        geo = self.geometry
-        c = geo.direction64() @ direction
-        at = np.flatnonzero(c > np.exp(np.log(COSN_NEGLIGIBLE) / max(float(exponent), 1e-12)))
-        c = c.take(at)
-        cn = c**exponent
-        side, g = geo.side.take(at), geo.g.take(at)
-        # float64 also when no sample is lit (bincount of nothing is int64, weights or not)
-        unit = np.bincount(side, weights=cn * g, minlength=geo.sides).astype(np.float64, copy=False)
-        unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
-        unit.flags.writeable = False
-        self._cosn_kept.append((key, unit, at, c, cn, side, g))
-        del self._cosn_kept[:-COSN_KEPT]
-        return self._cosn_kept[-1]
+        key = cosn_key(direction, exponent)
+
+        def lit() -> tuple:
+            geo = self.geometry
+            c = geo.direction64() @ direction
+            at = np.flatnonzero(c > np.exp(np.log(COSN_NEGLIGIBLE) / max(float(exponent), 1e-12)))
+            c = c.take(at)
+            cn = c**exponent
+            side, g = geo.side.take(at), geo.g.take(at)
+            # float64 also when no sample is lit (bincount of nothing is int64, weights or not)
+            unit = np.bincount(side, weights=cn * g, minlength=geo.sides).astype(np.float64, copy=False)
+            unit *= (exponent + 1.0) / (2.0 * np.pi) / geo.samples
+            unit.flags.writeable = False
+            return unit, at, c, cn, side, g
+
+        return kept_last(self._cosn_kept, key, lit, COSN_KEPT)
 
     def cosn_unit(self, direction: np.ndarray, exponent: float) -> np.ndarray:
         """Irradiance (2N,) per unit flux of a cos^n spot pointing along ``direction`` (kept for the
         last direction and exponent, see _cosn_lit). Read-only."""
-        return self._cosn_lit(direction, exponent)[1]
+        return self._cosn_lit(direction, exponent)[0]
 
     def cosn_gradients(self, direction: np.ndarray, exponent: float, weight_side: np.ndarray,
                        exponent_gradient: bool = True):
         """For a scalar s = Σ_side w_side · h_side(V, n) (h per unit flux): ds/dV (3,) and ds/dn (0.0
         unless ``exponent_gradient``)."""
         geo = self.geometry
-        _, _, at, c, cn, side, g = self._cosn_lit(direction, exponent)
+        _, at, c, cn, side, g = self._cosn_lit(direction, exponent)
         gw = weight_side[side] * g
         k = (exponent + 1.0) / (2.0 * np.pi)
         d_dir = (gw * (cn / c)) @ geo.direction64()[at] * (k * exponent / geo.samples)

@@ -46,6 +46,7 @@ import numpy as np
 
 from . import light_units
 from .errors import InputError
+from .lights import cosn_key, kept_last
 from .photometry import LUMINOUS_EFFICACY, luminance
 from .problem import (
     DIRECTION_DEFAULT_DEG,
@@ -434,17 +435,13 @@ class VariableSet:
         (BoundProblem.sensitivities) makes a state per variable, and all but a spot's own steps hold its
         axis and beam: before, each state computed every spot's unit again (18% of a polish's time on
         the conference room, most of it the spot's c^n at a direction its own cache had let go)."""
-        key = (np.asarray(direction, dtype=np.float64).tobytes(), float(n))
+        def coloured() -> np.ndarray:
+            unit = self.model.sources[k].cosn_unit(direction, n)[:, None] * self.spots[k].color[None, :]
+            unit.flags.writeable = False
+            return unit
+
         kept = self.__dict__.setdefault("_coloured_units", {}).setdefault(k, [])
-        for i, (known, unit) in enumerate(kept):
-            if known == key:
-                kept.append(kept.pop(i))
-                return unit
-        unit = self.model.sources[k].cosn_unit(direction, n)[:, None] * self.spots[k].color[None, :]
-        unit.flags.writeable = False
-        kept.append((key, unit))
-        del kept[:-COLOURED_UNITS_KEPT]
-        return unit
+        return kept_last(kept, cosn_key(direction, n), coloured, COLOURED_UNITS_KEPT)
 
     def __getstate__(self):
         state = dict(self.__dict__)

@@ -109,26 +109,23 @@ def _step(point: _Point, B: np.ndarray, delta: float, nu: float, feasibility: bo
     # when the rows were broken, or when it is feasible and lower by more than QP_GAIN of the QP's size
     scale = max(1.0, float(np.max(np.abs(g))) if n else 0.0, nu)
 
+    gain = QP_GAIN * scale * delta
+
     def value(y):
         d = y[:n]
         return float(g @ d + 0.5 * d @ (B @ d) + nu * y[n])
 
     def solve(size):
-        def fun(y):
-            d = y[:n]
-            Bd = B @ d
-            return (float(g @ d + 0.5 * d @ Bd + nu * y[n]) / size, np.concatenate([g + Bd, [nu]]) / size)
-
-        res = minimize(fun, y0, jac=True, method="SLSQP", constraints=constraints, bounds=bounds,
+        res = minimize(lambda y: (value(y) / size, np.concatenate([g + B @ y[:n], [nu]]) / size), y0, jac=True,
+                       method="SLSQP", constraints=constraints, bounds=bounds,
                        options={"maxiter": QP_ITERATIONS, "ftol": 1e-12})
         return res, float(np.max(c + J @ res.x[:n] - res.x[n])) if len(c) else 0.0
 
     res, broken = solve(1.0)
     # (SLSQP's "positive directional derivative" at a feasible point is its end)
-    if scale > 1.0 and (broken > QP_FEASIBLE or value(res.x) >= value(y0) - QP_GAIN * scale * delta):
+    if scale > 1.0 and (broken > QP_FEASIBLE or value(res.x) >= value(y0) - gain):
         again, broken_again = solve(scale)
-        if broken > QP_FEASIBLE or (broken_again <= QP_FEASIBLE
-                                    and value(again.x) < value(res.x) - QP_GAIN * scale * delta):
+        if broken > QP_FEASIBLE or (broken_again <= QP_FEASIBLE and value(again.x) < value(res.x) - gain):
             res = again
     d = np.clip(res.x[:n], lower, upper)
     t = max(0.0, float(res.x[n]))
